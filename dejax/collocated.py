@@ -1,0 +1,147 @@
+"""Collocated coordinates ``z = [l_DE1, l_DE2, α]`` and the form of eq. (2).
+
+In z the input enters only the actuated rows::
+
+    Mz [z̈a; z̈u] + [ζa; ζu] = [u; 0],   ζ = Cz ż + Dz ż + Gz,
+
+with ``A = ∂q/∂z``, ``Mz = AᵀMA``, ``Dz = AᵀDA``, ``Gz = AᵀG`` and
+``Cz = AᵀM Ȧ`` (so that ``Ṁz − 2Cz = ȦᵀMA − AᵀMȦ`` is skew-symmetric).
+The identity ``Aᵀ Jᵀ u = [u; 0]`` is what decouples the input.
+
+The inverse map z → q is analytic on the set Q: for fixed α the plate
+centre is the upper intersection of two circles (design.md §2). Outside Q the
+functions return finite placeholder values together with ``valid = False``;
+they never return a silent NaN.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import model
+from .model import Array, Params
+
+
+def z_of_q(p: Params, q: Array) -> Array:
+    """Collocated coordinates ``z = [l_DE1(q), l_DE2(q), α]``: f64[3]."""
+    return jnp.concatenate([model.actuator_lengths(p, q), q[2:3]])
+
+
+def _circle_centres(p: Params, alpha: Array) -> Array:
+    """Centres ``c_i = B_i − R(α)(s_i a, 0)`` of the circles ‖(qx, qy) − c_i‖ = l_i: f64[2, 2]."""
+    s = jnp.array(model.SIDES)
+    c, sn = jnp.cos(alpha), jnp.sin(alpha)
+    return jnp.stack([s * p.b - s * p.a * c, -s * p.a * sn], axis=-1)
+
+
+def q_of_z(p: Params, z: Array) -> tuple[Array, Array]:
+    """Analytic inverse map z → q on Q.
+
+    Args:
+        p: model parameters.
+        z: ``[l1, l2, α]`` — DEA lengths [m] and plate angle [rad], f64[3].
+
+    Returns:
+        ``(q, valid)``: ``q: f64[3]`` and a boolean scalar. ``valid`` is True
+        when the circles intersect (strictly), the chosen intersection is the
+        upper one and ``qy > 0``; where it is False, ``q`` is a finite
+        placeholder and must not be used. Differentiable inside Q.
+    """
+    l1, l2, alpha = z[0], z[1], z[2]
+    c = _circle_centres(p, alpha)
+    e = c[1] - c[0]
+    dist2 = e @ e
+    dist = jnp.sqrt(dist2)  # > 0 whenever a != b (validated in Params)
+    along = (l1**2 - l2**2 + dist2) / (2.0 * dist)
+    h2 = l1**2 - along**2
+    ok_h = h2 > 0.0
+    h = jnp.sqrt(jnp.where(ok_h, h2, 1.0))
+    unit = e / dist
+    # Normal pointing to the upper intersection in the working range; its
+    # sign is fixed by the layout (a > b or a < b), which keeps the branch
+    # continuous; 'upper' is then checked explicitly.
+    normal = jnp.sign(p.b - p.a) * jnp.array([-unit[1], unit[0]])
+    xy = c[0] + along * unit + h * normal
+    valid = ok_h & (normal[1] > 0.0) & (xy[1] > 0.0)
+    return jnp.concatenate([xy, alpha[None]]), valid
+
+
+def q_of_z_unmasked(p: Params, z: Array) -> Array:
+    """``q_of_z`` for use inside differentiable chains: q only (mask dropped)."""
+    return q_of_z(p, z)[0]
+
+
+def coordinate_jacobian(p: Params, q: Array) -> Array:
+    """``∂z/∂q = [J(q); e3ᵀ]``: f64[3, 3]."""
+    J = model.actuation_jacobian(p, q)
+    return jnp.concatenate([J, jnp.array([[0.0, 0.0, 1.0]])], axis=0)
+
+
+def inverse_jacobian(p: Params, q: Array) -> Array:
+    """``A = ∂q/∂z = (∂z/∂q)⁻¹`` evaluated at q: f64[3, 3]."""
+    return jnp.linalg.inv(coordinate_jacobian(p, q))
+
+
+def inverse_jacobian_z(p: Params, z: Array) -> Array:
+    """``A = ∂q/∂z`` as the Jacobian of the analytic inverse map: f64[3, 3]."""
+    return jax.jacfwd(q_of_z_unmasked, argnums=1)(p, z)
+
+
+class CollocatedForm(NamedTuple):
+    """The terms of eq. (2) at one state.
+
+    Attributes:
+        Mz: ``AᵀMA``, f64[3, 3] (symmetric positive definite on Q).
+        Cz: ``AᵀMȦ``, f64[3, 3], the Coriolis/centrifugal matrix.
+        Dz: ``AᵀDA``, f64[3, 3].
+        Gz: ``AᵀG``, f64[3] (= ∇_z V(q(z))).
+        zeta: ``Cz ż + Dz ż + Gz``, f64[3]; ``zeta[:2]`` is ζa, ``zeta[2]`` is ζu.
+    """
+
+    Mz: Array
+    Cz: Array
+    Dz: Array
+    Gz: Array
+    zeta: Array
+
+
+def form_at_q(p: Params, q: Array, qd: Array) -> CollocatedForm:
+    """Eq. (2) terms at a state given in q coordinates (``q̇ = A ż``).
+
+    ``Ȧ = −A (d/dt ∂z/∂q) A`` uses the directional derivative of ``∂z/∂q``
+    along ``q̇``, so no inverse map is needed.
+    """
+    A = inverse_jacobian(p, q)
+    _, dJz = jax.jvp(lambda qq: coordinate_jacobian(p, qq), (q,), (qd,))
+    Adot = -A @ dJz @ A
+    M = model.mass_matrix(p)
+    Mz = A.T @ M @ A
+    Cz = A.T @ M @ Adot
+    Dz = A.T @ model.damping_matrix(p, q) @ A
+    Gz = A.T @ model.generalized_force(p, q)
+    zd = coordinate_jacobian(p, q) @ qd
+    return CollocatedForm(Mz, Cz, Dz, Gz, Cz @ zd + Dz @ zd + Gz)
+
+
+def form(p: Params, z: Array, zd: Array) -> tuple[CollocatedForm, Array]:
+    """Eq. (2) terms at a state given in z coordinates.
+
+    Returns:
+        ``(terms, valid)`` with ``valid`` the Q mask of ``q_of_z``.
+    """
+    q, valid = q_of_z(p, z)
+    qd = inverse_jacobian(p, q) @ zd
+    return form_at_q(p, q, qd), valid
+
+
+def potential_z(p: Params, z: Array) -> Array:
+    """``V(q(z))`` [J]; its gradient is ``Gz`` and its α-derivative is ``Gzu``."""
+    return model.potential(p, q_of_z_unmasked(p, z))
+
+
+def gz_of_z(p: Params, z: Array) -> Array:
+    """``Gz(z) = ∇_z V(q(z))``: f64[3]; eq. (5) reads ``Gz = [u; 0]`` at equilibrium."""
+    return jax.grad(potential_z, argnums=1)(p, z)

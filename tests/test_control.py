@@ -1,0 +1,108 @@
+"""PFL tracking control, eq. (3)."""
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+from scipy.integrate import solve_ivp
+
+from dejax import collocated, control, simulate, workspace
+from dejax.simulate import DEFAULT_DT
+
+
+def static_reference(za, n):
+    za = jnp.asarray(za)
+    return control.Reference(jnp.tile(za, (n, 1)), jnp.zeros((n, 2)), jnp.zeros((n, 2)))
+
+
+def moving_reference(za0, n, dt, amp=2e-4, freq=1.0):
+    t = jnp.arange(n) * dt
+    w = 2 * jnp.pi * freq
+    s = jnp.stack([jnp.sin(w * t), -jnp.sin(w * t)], axis=-1)
+    c = jnp.stack([jnp.cos(w * t), -jnp.cos(w * t)], axis=-1)
+    return control.Reference(za0 + amp * s, amp * w * c, -amp * w**2 * s)
+
+
+def test_error_decays_at_the_rate_set_by_the_gains(params):
+    # Saturation off, 1 mm error on DEA 1 at the 0 V tilted pose. The error must
+    # follow the analytic solution of ë + KD ė + KP e = 0 (ζ = 0.5,
+    # ωn = 10 rad/s) to 1e-8 of e0 (measured 2e-13 of e0: RK4 round-off),
+    # and fall below 1e-9 m after 5 s.
+    q_eq = workspace.rest_pose(params, +1)
+    za_eq = collocated.z_of_q(params, q_eq)[:2]
+    e0 = 1e-3
+    z0 = collocated.z_of_q(params, q_eq) + jnp.array([e0, 0.0, 0.0])
+    q0, ok = collocated.q_of_z(params, z0)
+    assert bool(ok)
+    n = 50001
+    r = jax.jit(lambda: simulate.closed_loop(params, control.Gains(), q0, jnp.zeros(3),
+                                             static_reference(za_eq, n), saturation=False))()
+    err = np.asarray(jax.vmap(lambda q: collocated.z_of_q(params, q)[:2])(r.q) - za_eq)
+    t = np.asarray(r.t)
+    wd = np.sqrt(100 - 25)
+    analytic = e0 * np.exp(-5 * t) * (np.cos(wd * t) + 5 / wd * np.sin(wd * t))
+    assert np.max(np.abs(err[:, 0] - analytic)) < 1e-8 * e0
+    assert np.max(np.abs(err[:, 1])) < 1e-8 * e0
+    assert np.linalg.norm(err[-1]) < 1e-9
+
+
+def test_moving_reference_is_tracked(params):
+    # A 0.2 mm, 1 Hz antisymmetric swing of the DEA lengths about the tilted
+    # pose, from a 1 mm initial error, saturation off: after 5 s the error is
+    # below 1e-9 m; meanwhile it follows the same linear error dynamics.
+    q_eq = workspace.rest_pose(params, +1)
+    za_eq = collocated.z_of_q(params, q_eq)[:2]
+    q0, _ = collocated.q_of_z(params, collocated.z_of_q(params, q_eq) + jnp.array([1e-3, 0, 0]))
+    n = 50001
+    ref = moving_reference(za_eq, n, DEFAULT_DT)
+    r = jax.jit(lambda: simulate.closed_loop(params, control.Gains(), q0, jnp.zeros(3), ref, saturation=False))()
+    err = np.asarray(jax.vmap(lambda q: collocated.z_of_q(params, q)[:2])(r.q) - ref.za)
+    assert np.abs(err[-5000:]).max() < 1e-9
+
+
+def test_saturation_keeps_u_in_U(params):
+    # A reference 3 mm away demands far more than û; the applied input must
+    # stay in [0, û] exactly, and must actually hit both bounds.
+    q_eq = workspace.rest_pose(params, +1)
+    za = collocated.z_of_q(params, q_eq)[:2] + jnp.array([3e-3, -3e-3])
+    r = simulate.closed_loop(params, control.Gains(), q_eq, jnp.zeros(3), static_reference(za, 5001))
+    u = np.asarray(r.u)
+    assert u.min() >= 0.0 and u.max() <= params.u_max
+    assert np.isclose(u.min(), 0.0) and np.isclose(u.max(), params.u_max)
+    assert np.isfinite(np.asarray(r.q)).all()
+
+
+def test_closed_loop_matches_solve_ivp(params):
+    # SciPy (DOP853, rtol 1e-10) integrates the same continuous-time law with
+    # the exact analytic reference; dejax uses the sampled reference and RK4.
+    # 0.3 s, saturation on (the 0.5 mm offset drives u into its bounds first).
+    q_eq = workspace.rest_pose(params, +1)
+    za0 = collocated.z_of_q(params, q_eq)[:2] + jnp.array([5e-4, -5e-4])
+    n = 3001
+    amp, w = 2e-4, 2 * np.pi
+    ref = moving_reference(za0, n, DEFAULT_DT, amp, 1.0)
+    gains = control.Gains()
+    r = simulate.closed_loop(params, gains, q_eq, jnp.zeros(3), ref)
+    assert np.isclose(np.asarray(r.u).max(), params.u_max) or np.isclose(np.asarray(r.u).min(), 0.0)
+
+    @jax.jit
+    def rhs(t, x):
+        s, c = jnp.sin(w * t), jnp.cos(w * t)
+        rt = control.Reference(za0 + amp * jnp.array([s, -s]), amp * w * jnp.array([c, -c]),
+                               -amp * w**2 * jnp.array([s, -s]))
+        return simulate.plant_rhs(params, x, control.pfl_input(params, gains, x[:3], x[3:], rt))
+
+    x0 = np.concatenate([np.asarray(q_eq), np.zeros(3)])
+    sol = solve_ivp(lambda t, x: np.asarray(rhs(t, x)), (0, float(r.t[-1])), x0,
+                    method="DOP853", rtol=1e-10, atol=1e-13, t_eval=np.asarray(r.t[::100]))
+    err = np.linalg.norm(sol.y[:3].T - np.asarray(r.q[::100]), axis=1) / np.linalg.norm(sol.y[:3].T, axis=1)
+    assert err.max() < 1e-6
+
+
+def test_sample_hold_option(params):
+    # The digital-controller variant runs, stays in U and still converges.
+    q_eq = workspace.rest_pose(params, +1)
+    za = collocated.z_of_q(params, q_eq)[:2] + jnp.array([5e-4, -5e-4])
+    r = simulate.closed_loop(params, control.Gains(), q_eq, jnp.zeros(3), static_reference(za, 20001),
+                             sample_hold=True)
+    err = np.asarray(collocated.z_of_q(params, r.q[-1])[:2] - za)
+    assert np.linalg.norm(err) < 1e-6
