@@ -309,6 +309,17 @@ def dea_energy(p: Params, q: Array) -> Array:
     return p.A0 * p.L1 * jnp.sum(yeoh_energy_density(p, lam))
 
 
+def dea_tensions(p: Params, q: Array) -> Array:
+    """Elastic tension of each DEA ``A0 W'(λ_i)`` [N]: f64[2] (positive when stretched)."""
+    lam = actuator_lengths(p, q) / p.L1
+    return p.A0 * jax.vmap(jax.grad(yeoh_energy_density, argnums=1), in_axes=(None, 0))(p, lam)
+
+
+def force_scale(p: Params, q: Array) -> Array:
+    """The DEA force scale ``Σ_i |A0 W'(λ_i)|`` [N] used for relative residuals."""
+    return jnp.sum(jnp.abs(dea_tensions(p, q)))
+
+
 def potential(p: Params, q: Array) -> Array:
     """Potential ``V(q) = V_b + Σ A0 L1 W(λ_i) + m g qy`` [J]."""
     return beam_energy(p, q) + dea_energy(p, q) + p.m * p.g * q[1]

@@ -9,33 +9,7 @@ import jax.numpy as jnp
 import dejax
 from dejax import model
 from conftest import random_q
-
-
-def sympy_potential(p):
-    """V(q) rewritten from design.md §2 in SymPy, independently of dejax.model."""
-    qx, qy, al = sp.symbols("qx qy al", real=True)
-    EI = p.E_beam * p.w_beam * p.t_beam**3 / 12
-    d = 12 * p.Lb**2 / p.t_beam**2
-    ut, ua = -qx / p.Lb, (qy - p.Lb) / p.Lb
-    D = sp.Matrix([ut, al])
-    K0 = sp.Matrix([[12, -6], [-6, 4]])
-    G1 = sp.Matrix([[-sp.Rational(3, 5), sp.Rational(1, 20)], [sp.Rational(1, 20), -sp.Rational(1, 15)]])
-    G2 = sp.Matrix([[sp.Rational(1, 700), -sp.Rational(1, 1400)], [-sp.Rational(1, 1400), sp.Rational(11, 6300)]])
-    Vb = EI / p.Lb * (sp.Rational(1, 2) * (D.T * K0 * D)[0]
-                      + d / 2 * (ua - (D.T * G1 * D)[0]) ** 2 / (1 + d * (D.T * G2 * D)[0]))
-    A0 = p.n_layers * p.W0 * p.z0
-    Vdea = 0
-    lengths = []
-    for s in (-1, 1):
-        px = qx + s * p.a * sp.cos(al)
-        py = qy + s * p.a * sp.sin(al)
-        l = sp.sqrt((px - s * p.b) ** 2 + py**2)
-        lengths.append(l)
-        lam = l / p.L1
-        i1 = lam**2 + 2 / lam - 3
-        Vdea += A0 * p.L1 * (p.C10 * i1 + p.C20 * i1**2 + p.C30 * i1**3)
-    V = Vb + Vdea + p.m * p.g * qy
-    return (qx, qy, al), V, lengths
+from reference import sympy_potential
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,169 @@
+"""HDF5 files: the workspace and trajectory layouts of design.md §4.
+
+Every file is written under a temporary name (``PATH.partial``) and renamed
+to its requested name only once complete, so an interrupted job never leaves
+a corrupt file under the requested name. Workspace runs keep the partial file
+so that ``--resume`` can continue it.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import pathlib
+from typing import Any
+
+import h5py
+import numpy as np
+
+from . import __version__
+from .model import Params, ParamsError, params_from_dict
+
+EQUILIBRIA_FIELDS = {
+    # name: (trailing shape, dtype)
+    "q": ((3,), "f8"),
+    "z": ((3,), "f8"),
+    "u": ((2,), "f8"),
+    "voltage": ((2,), "f8"),
+    "stable": ((), "bool"),
+    "stiffness_eigenvalues": ((3,), "f8"),
+    "residual": ((), "f8"),
+    "grid_index": ((3,), "i8"),
+    "level": ((), "i1"),
+}
+"""Datasets of ``/equilibria`` (design.md §4, plus provenance: the grid
+lattice index ``(I1, I2, ia)``, the refinement level and the relative
+equilibrium residual of each point)."""
+
+
+class FileError(Exception):
+    """A file that cannot be read, written or used as requested."""
+
+
+def partial_path(path: str | os.PathLike) -> pathlib.Path:
+    """The temporary name a file is written under before it is complete."""
+    path = pathlib.Path(path)
+    return path.with_name(path.name + ".partial")
+
+
+def check_writable(path: str | os.PathLike) -> pathlib.Path:
+    """Fail early, with a clear message, if ``path`` cannot be created."""
+    path = pathlib.Path(path)
+    parent = path.parent if str(path.parent) else pathlib.Path(".")
+    if path.is_dir():
+        raise FileError(f"output path {str(path)!r} is a directory; give a file name")
+    if not parent.is_dir():
+        raise FileError(f"output directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise FileError(f"output directory {str(parent)!r} is not writable")
+    return path
+
+
+def finalize(path: str | os.PathLike) -> None:
+    """Atomically move the completed partial file to its requested name."""
+    os.replace(partial_path(path), path)
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def write_header(f: h5py.File, params: Params, **attrs: Any) -> None:
+    """Root attributes shared by every dejax file."""
+    f.attrs["params"] = params.to_json()
+    f.attrs["dejax_version"] = __version__
+    f.attrs["created"] = now_iso()
+    for key, value in attrs.items():
+        f.attrs[key] = value if isinstance(value, (str, bool, int, float, np.bool_)) else json.dumps(value)
+
+
+def create_equilibria(f: h5py.File) -> h5py.Group:
+    """Empty, extendable ``/equilibria`` datasets."""
+    g = f.require_group("equilibria")
+    for name, (tail, dtype) in EQUILIBRIA_FIELDS.items():
+        if name not in g:
+            g.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype,
+                             chunks=(4096, *tail))
+    return g
+
+
+def append_rows(g: h5py.Group, rows: dict[str, np.ndarray]) -> None:
+    """Append rows to every ``/equilibria`` dataset (all of equal length)."""
+    n = len(next(iter(rows.values())))
+    if n == 0:
+        return
+    for name in EQUILIBRIA_FIELDS:
+        ds = g[name]
+        start = ds.shape[0]
+        ds.resize(start + n, axis=0)
+        ds[start:] = rows[name]
+
+
+def truncate_rows(g: h5py.Group, n: int) -> None:
+    """Drop rows past ``n`` (after an interruption mid-chunk)."""
+    for name in EQUILIBRIA_FIELDS:
+        g[name].resize(n, axis=0)
+
+
+def params_of_json(text: str, what: str = "file") -> Params:
+    """``Params`` from the JSON stored in a file's ``params`` attribute."""
+    try:
+        return params_from_dict(json.loads(text), source=f"{what} attribute 'params'")
+    except (TypeError, json.JSONDecodeError, ParamsError) as exc:
+        raise FileError(f"{what} has no valid 'params' attribute ({exc})") from None
+
+
+def params_of(f: h5py.File, what: str) -> Params:
+    return params_of_json(f.attrs.get("params"), what)
+
+
+class Workspace(dict):
+    """A workspace file read into memory: ``/equilibria`` arrays plus attributes.
+
+    Keys are the dataset names; ``.params``, ``.grid``, ``.counts`` and
+    ``.attrs`` hold the metadata.
+    """
+
+    params: Params
+    grid: dict
+    counts: dict
+    attrs: dict
+
+
+def read_workspace(path: str | os.PathLike, expect_params: Params | None = None) -> Workspace:
+    """Read and check a workspace file.
+
+    Args:
+        path: the HDF5 file written by ``dejax workspace``.
+        expect_params: when given, the file's parameters must equal these.
+
+    Raises:
+        FileError: missing, unreadable, not a workspace, or other parameters.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileError(f"workspace file {str(path)!r} does not exist")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise FileError(f"workspace file {str(path)!r} is not a readable HDF5 file (corrupt or truncated?)") from None
+    with f:
+        if "equilibria" not in f:
+            raise FileError(f"{str(path)!r} is not a dejax workspace file (no /equilibria group)")
+        ws = Workspace()
+        try:
+            for name in EQUILIBRIA_FIELDS:
+                ws[name] = f["equilibria"][name][()]
+        except (KeyError, OSError) as exc:
+            raise FileError(f"workspace file {str(path)!r} is incomplete or corrupt ({exc})") from None
+        ws.params = params_of(f, f"workspace file {str(path)!r}")
+        ws.attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    ws.grid = json.loads(ws.attrs.get("grid", "{}"))
+    ws.counts = json.loads(ws.attrs.get("counts", "{}"))
+    if expect_params is not None and ws.params != expect_params:
+        diff = sorted(k for k, v in expect_params.to_dict().items() if ws.params.to_dict()[k] != v)
+        raise FileError(
+            f"workspace file {str(path)!r} was made with other parameters than those requested "
+            f"(differs in: {', '.join(diff)}); rebuild it with 'dejax workspace --params ...'")
+    return ws

@@ -1,0 +1,60 @@
+"""Independent reference implementations (SymPy) of the model, for tests only.
+
+Written from design.md §2 without using dejax's model code.
+"""
+
+import numpy as np
+import sympy as sp
+
+
+def sympy_potential(p):
+    """V(q) rewritten from design.md §2 in SymPy, independently of dejax.model."""
+    qx, qy, al = sp.symbols("qx qy al", real=True)
+    EI = p.E_beam * p.w_beam * p.t_beam**3 / 12
+    d = 12 * p.Lb**2 / p.t_beam**2
+    ut, ua = -qx / p.Lb, (qy - p.Lb) / p.Lb
+    D = sp.Matrix([ut, al])
+    K0 = sp.Matrix([[12, -6], [-6, 4]])
+    G1 = sp.Matrix([[-sp.Rational(3, 5), sp.Rational(1, 20)], [sp.Rational(1, 20), -sp.Rational(1, 15)]])
+    G2 = sp.Matrix([[sp.Rational(1, 700), -sp.Rational(1, 1400)], [-sp.Rational(1, 1400), sp.Rational(11, 6300)]])
+    Vb = EI / p.Lb * (sp.Rational(1, 2) * (D.T * K0 * D)[0]
+                      + d / 2 * (ua - (D.T * G1 * D)[0]) ** 2 / (1 + d * (D.T * G2 * D)[0]))
+    A0 = p.n_layers * p.W0 * p.z0
+    Vdea = 0
+    lengths = []
+    for s in (-1, 1):
+        px = qx + s * p.a * sp.cos(al)
+        py = qy + s * p.a * sp.sin(al)
+        l = sp.sqrt((px - s * p.b) ** 2 + py**2)
+        lengths.append(l)
+        lam = l / p.L1
+        i1 = lam**2 + 2 / lam - 3
+        Vdea += A0 * p.L1 * (p.C10 * i1 + p.C20 * i1**2 + p.C30 * i1**3)
+    V = Vb + Vdea + p.m * p.g * qy
+    return (qx, qy, al), V, lengths
+
+
+def sympy_gz_functions(p):
+    """NumPy callables for Gz(l1, l2, α) = ∇_z V(q(z)) built symbolically.
+
+    The inverse map (upper circle intersection) is written in SymPy, composed
+    with the SymPy potential and differentiated; returns
+    ``(gz(l1, l2, al) -> [Gza1, Gza2, Gzu], q(l1, l2, al) -> [qx, qy, α])``.
+    """
+    (qx, qy, al), V, _ = sympy_potential(p)
+    l1, l2 = sp.symbols("l1 l2", positive=True)
+    c1 = sp.Matrix([-p.b + p.a * sp.cos(al), p.a * sp.sin(al)])
+    c2 = sp.Matrix([p.b - p.a * sp.cos(al), -p.a * sp.sin(al)])
+    e = c2 - c1
+    dist = sp.sqrt(e.dot(e))
+    along = (l1**2 - l2**2 + dist**2) / (2 * dist)
+    h = sp.sqrt(l1**2 - along**2)
+    unit = e / dist
+    sgn = 1 if p.b > p.a else -1
+    normal = sgn * sp.Matrix([-unit[1], unit[0]])
+    xy = c1 + along * unit + h * normal
+    Vz = V.subs({qx: xy[0], qy: xy[1]})
+    grads = [sp.diff(Vz, v) for v in (l1, l2, al)]
+    gz = sp.lambdify((l1, l2, al), grads, "numpy")
+    qf = sp.lambdify((l1, l2, al), [xy[0], xy[1], al], "numpy")
+    return (lambda a, b, c: np.array(gz(a, b, c), dtype=float)), (lambda a, b, c: np.array(qf(a, b, c), dtype=float))
