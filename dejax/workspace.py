@@ -119,20 +119,24 @@ class Grid:
         return _json.dumps(self.to_dict(), sort_keys=True)
 
 
-def gzu_line(p: Params, l1: Array, l2: Array, alpha: Array) -> tuple[Array, Array, Array]:
+def gzu_line(p: Params, l1: Array, l2: Array, alpha: Array) -> tuple[Array, Array]:
     """Unactuated row of eq. (5), ``Gzu = ∂V(q(z))/∂α``, at one grid point.
 
     One forward-mode derivative of the potential along α at fixed DEA
-    lengths: the paper's "critical points of the potential with respect to α".
+    lengths: the paper's "critical points of the potential with respect to
+    α". At fixed ``l1, l2`` the DEA energy is constant, so only the backbone
+    and gravity enter: this is exact, cheaper, and avoids cancelling the
+    large DEA forces (≈ 2.5 N) against each other.
 
     Returns:
         ``(gzu, valid)``: the value [N m] and the Q mask.
     """
-    def q_at(a):
-        return collocated.q_of_z(p, jnp.stack([l1, l2, a]))
+    def v_along(a):
+        q, valid = collocated.q_of_z(p, jnp.stack([l1, l2, a]))
+        return model.beam_energy(p, q) + p.m * p.g * q[1], valid
 
-    (q, valid), (dq, _) = jax.jvp(q_at, (alpha,), (jnp.ones_like(alpha),))
-    return dq @ model.generalized_force(p, q), valid
+    (_, valid), (gzu, _) = jax.jvp(v_along, (alpha,), (jnp.ones_like(alpha),))
+    return gzu, valid
 
 
 def torque_scale(p: Params, q: Array) -> Array:
@@ -238,7 +242,10 @@ def _compiled(kind: str):
     else:
         fn = jax.vmap(lambda p, l1, l2, a, b: equilibrium_data(p, l1, l2, a, b, ROOT_ITERATIONS),
                       in_axes=(None, 0, 0, 0, 0))
-        out = jax.jit(fn, in_shardings=(rep, lanes, lanes, lanes, lanes), out_shardings=lanes)
+        # Roots are few (≈ 0.4 % of the points): refined on one device in
+        # fixed-size batches, so the program, hence every bit, is the same
+        # whatever the device count.
+        out = jax.jit(fn)
     _CACHE[kind] = out
     return out
 
@@ -330,7 +337,7 @@ def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, p
     rows = {}
     if li.size:
         nr = li.size
-        batch = ROOT_BATCH * ndev
+        batch = ROOT_BATCH
         take = np.concatenate([np.arange(nr), np.zeros(-nr % batch, dtype=np.int64)])
         parts = [_compiled("roots")(p, l1[li][t], l2[li][t], alpha[ai][t], alpha[ai + 1][t])
                  for t in np.split(take, len(take) // batch)]
@@ -403,7 +410,9 @@ def build_workspace(p: Params, grid: Grid, out, *, refine: int = 0, shard: tuple
     # the same shapes as a single device would, so the results are bit-identical
     # whatever the device count.
     ndev = len(jax.devices())
-    lines_per_device = max(1, chunk_points // grid.na)
+    # Small grids are split into at least 8 blocks so that padding stays small;
+    # the block size depends on the grid only, never on the device count.
+    lines_per_device = max(1, min(chunk_points // grid.na, -(-grid.n1 * grid.n2 // 8)))
     lines_per_chunk = lines_per_device * ndev
     if chunk_points < 1:
         raise WorkspaceError(f"chunk_points={chunk_points} must be >= 1")
