@@ -15,6 +15,13 @@ class UserError(Exception):
     """Bad input from the user: reported in one line, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``dejax CMD: error: ...``, exit 2); ``--help`` shows usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def _load_params(path):
     from . import model
 
@@ -102,12 +109,12 @@ def cmd_plot_workspace(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="dejax",
         description="Workspace and input-feasible trajectory planning for a bistable DEA soft robot.",
     )
     ap.add_argument("--version", action="version", version=f"dejax {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     w = sub.add_parser("workspace", help="Algorithm 1: every feasible equilibrium on an (l1, l2, alpha) grid",
                        description="Algorithm 1: find every feasible equilibrium on an (l1, l2, alpha) grid "

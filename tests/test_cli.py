@@ -1,0 +1,83 @@
+"""The command line: help, version, user errors (exit 2, one line, no partial file)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dejax import cli, io
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "dejax.cli", *args], capture_output=True, text=True)
+
+
+def test_help_and_version():
+    r = run("--help")
+    assert r.returncode == 0 and "workspace" in r.stdout
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.startswith("dejax ")
+    for sub in ("workspace", "workspace-merge", "plot-workspace"):
+        assert run(sub, "--help").returncode == 0
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--grid", "1", "10", "10"], "n1=1 must be an integer >= 2"),
+    (["--stretch", "1.0", "1.5"], "must be > 1"),
+    (["--stretch", "1.6", "1.2"], "inverted"),
+    (["--alpha", "10", "-10"], "alpha range"),
+    (["--shard", "2/2"], "shard 2/2 is invalid"),
+    (["--shard", "x"], "invalid shard"),
+    (["--refine", "-1"], "refine=-1"),
+])
+def test_workspace_bad_input(tmp_path, extra, message):
+    out = tmp_path / "w.h5"
+    r = run("workspace", "--out", str(out), "--grid", "10", "10", "10", *extra, "--quiet")
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) <= 2
+    assert not out.exists() and not io.partial_path(out).exists()
+
+
+def test_bad_parameter_file_and_unwritable_output(tmp_path):
+    bad = tmp_path / "p.json"
+    bad.write_text(json.dumps({"Lb": 0.04, "colour": "red"}))
+    r = run("workspace", "--out", str(tmp_path / "w.h5"), "--params", str(bad), "--quiet")
+    assert r.returncode == 2 and "unknown parameter 'colour'" in r.stderr
+    r = run("workspace", "--out", str(tmp_path / "missing" / "w.h5"), "--quiet")
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    r = run("workspace", "--out", str(tmp_path), "--quiet")
+    assert r.returncode == 2 and "is a directory" in r.stderr
+
+
+def test_workspace_plot_and_merge_end_to_end(tmp_path):
+    out = tmp_path / "w.h5"
+    r = run("workspace", "--out", str(out), "--grid", "20", "20", "40")
+    assert r.returncode == 0, r.stderr
+    assert "feasible" in r.stdout and "workspace [" in r.stderr  # summary and progress bar
+    fig = tmp_path / "w.png"
+    assert run("plot-workspace", str(out), "--out", str(fig), "--quiet").returncode == 0
+    assert fig.stat().st_size > 10_000
+    shards = []
+    for i in range(2):
+        s = tmp_path / f"s{i}.h5"
+        assert run("workspace", "--out", str(s), "--grid", "20", "20", "40", "--shard", f"{i}/2", "--quiet").returncode == 0
+        shards.append(str(s))
+    r = run("workspace-merge", *shards, "--out", str(tmp_path / "m.h5"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "m.h5").exists()
+
+
+def test_plot_workspace_bad_file(tmp_path):
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5")
+    r = run("plot-workspace", str(junk), "--out", str(tmp_path / "f.png"))
+    assert r.returncode == 2 and "not a readable HDF5 file" in r.stderr
+    r = run("plot-workspace", str(tmp_path / "none.h5"), "--out", str(tmp_path / "f.png"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+def test_main_returns_2_on_user_error(capsys):
+    assert cli.main(["workspace", "--out", "/nonexistent-dir/x.h5", "--quiet"]) == 2
+    assert "dejax: error:" in capsys.readouterr().err
