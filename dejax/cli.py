@@ -108,6 +108,45 @@ def cmd_plot_workspace(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    """The paper's results on the built-in defaults, as far as they are implemented."""
+    import time
+
+    from . import io, model, plots, workspace
+
+    out = pathlib.Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output directory {str(out)!r}: {exc.strerror}") from None
+    p = model.Params()
+    grid = workspace.Grid(*REPRODUCE_GRID)
+    ws_path = out / "workspace.h5"
+    t0 = time.perf_counter()
+    with _user_errors():
+        counts = workspace.build_workspace(p, grid, ws_path, quiet=args.quiet)
+    elapsed = time.perf_counter() - t0
+    ws = io.read_workspace(ws_path)
+    fig = out / "fig3_workspace.png"
+    plots.plot_workspace(ws, fig, title=f"Fig. 3: {len(ws['q'])} feasible equilibria "
+                                        f"({grid.n1}x{grid.n2}x{grid.na} grid)")
+    deg = __import__("numpy").degrees(ws["q"][:, 2])
+    st = ws["stable"]
+    if not args.quiet:
+        print(f"Algorithm 1 on the default {grid.n1} x {grid.n2} x {grid.na} grid ({elapsed:.1f} s):")
+        print("  " + _counts_line(counts))
+        print(f"  alpha spans {deg.min():.2f} .. {deg.max():.2f} deg; {int(st.sum())} stable, "
+              f"{int((~st).sum())} unstable; all stable where |alpha| >= 5 deg: {bool(st[abs(deg) >= 5].all())}")
+        print(f"  wrote {ws_path} and {fig}")
+        print("Figs. 4 and 5 (Algorithm 2, trajectory planning and tracking) are not implemented yet "
+              "(issue 4); nothing was computed for them.")
+    return 0
+
+
+REPRODUCE_GRID = (200, 200, 400)
+"""The paper's grid (design.md §3), ≈ 10 s on a 2-core laptop CPU."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="dejax",
@@ -149,6 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument("--out", required=True, help="figure file (PNG, PDF, SVG ...)")
     pw.add_argument("--quiet", action="store_true")
     pw.set_defaults(func=cmd_plot_workspace)
+
+    r = sub.add_parser("reproduce", help="the paper's results on the built-in defaults",
+                       description="Reproduce the paper's results on the built-in model: the workspace "
+                                   "(Algorithm 1) on the 200 x 200 x 400 grid and Fig. 3.")
+    r.add_argument("--out", default="out", help="output directory (default ./out)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_reproduce)
     return ap
 
 

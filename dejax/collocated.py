@@ -30,10 +30,12 @@ def z_of_q(p: Params, q: Array) -> Array:
     return jnp.concatenate([model.actuator_lengths(p, q), q[2:3]])
 
 
-def _circle_centres(p: Params, alpha: Array) -> Array:
-    """Centres ``c_i = B_i − R(α)(s_i a, 0)`` of the circles ‖(qx, qy) − c_i‖ = l_i: f64[2, 2]."""
+def _circle_centres(p: Params, c: Array, sn: Array) -> Array:
+    """Centres ``c_i = B_i − R(α)(s_i a, 0)`` of the circles ‖(qx, qy) − c_i‖ = l_i: f64[2, 2].
+
+    Takes ``cos α`` and ``sin α`` so that grid code can compute them once per α.
+    """
     s = jnp.array(model.SIDES)
-    c, sn = jnp.cos(alpha), jnp.sin(alpha)
     return jnp.stack([s * p.b - s * p.a * c, -s * p.a * sn], axis=-1)
 
 
@@ -50,8 +52,12 @@ def q_of_z(p: Params, z: Array) -> tuple[Array, Array]:
         upper one and ``qy > 0``; where it is False, ``q`` is a finite
         placeholder and must not be used. Differentiable inside Q.
     """
-    l1, l2, alpha = z[0], z[1], z[2]
-    c = _circle_centres(p, alpha)
+    return q_of_z_trig(p, z[0], z[1], z[2], jnp.cos(z[2]), jnp.sin(z[2]))
+
+
+def q_of_z_trig(p: Params, l1: Array, l2: Array, alpha: Array, cos_a: Array, sin_a: Array):
+    """``q_of_z`` with ``cos α`` and ``sin α`` supplied (same results, see ``q_of_z``)."""
+    c = _circle_centres(p, cos_a, sin_a)
     e = c[1] - c[0]
     dist2 = e @ e
     dist = jnp.sqrt(dist2)  # > 0 whenever a != b (validated in Params)

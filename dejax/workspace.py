@@ -119,23 +119,30 @@ class Grid:
         return _json.dumps(self.to_dict(), sort_keys=True)
 
 
-def gzu_line(p: Params, l1: Array, l2: Array, alpha: Array) -> tuple[Array, Array]:
+def gzu_line(p: Params, l1: Array, l2: Array, alpha: Array, cos_a: Array | None = None,
+             sin_a: Array | None = None) -> tuple[Array, Array]:
     """Unactuated row of eq. (5), ``Gzu = ∂V(q(z))/∂α``, at one grid point.
 
     One forward-mode derivative of the potential along α at fixed DEA
     lengths: the paper's "critical points of the potential with respect to
     α". At fixed ``l1, l2`` the DEA energy is constant, so only the backbone
     and gravity enter: this is exact, cheaper, and avoids cancelling the
-    large DEA forces (≈ 2.5 N) against each other.
+    large DEA forces (≈ 2.5 N) against each other. ``cos α`` and ``sin α``
+    may be passed in (computed once per α by the grid code); their tangents
+    along α are ``−sin α`` and ``cos α``.
 
     Returns:
         ``(gzu, valid)``: the value [N m] and the Q mask.
     """
-    def v_along(a):
-        q, valid = collocated.q_of_z(p, jnp.stack([l1, l2, a]))
+    if cos_a is None:
+        cos_a, sin_a = jnp.cos(alpha), jnp.sin(alpha)
+
+    def v_along(a, c, s):
+        q, valid = collocated.q_of_z_trig(p, l1, l2, a, c, s)
         return model.beam_energy(p, q) + p.m * p.g * q[1], valid
 
-    (_, valid), (gzu, _) = jax.jvp(v_along, (alpha,), (jnp.ones_like(alpha),))
+    (_, valid), (gzu, _) = jax.jvp(v_along, (alpha, cos_a, sin_a),
+                                   (jnp.ones_like(alpha), -sin_a, cos_a))
     return gzu, valid
 
 
@@ -237,8 +244,11 @@ def _compiled(kind: str):
     lanes = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("lines"))
     rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     if kind == "lines":
-        fn = jax.vmap(jax.vmap(gzu_line, in_axes=(None, None, None, 0)), in_axes=(None, 0, 0, None))
-        out = jax.jit(fn, in_shardings=(rep, lanes, lanes, rep), out_shardings=(lanes, lanes))
+        def line(p, l1, l2, alpha):
+            c, s = jnp.cos(alpha), jnp.sin(alpha)  # once per α, shared by all lines
+            return jax.vmap(lambda a, b: jax.vmap(gzu_line, in_axes=(None, None, None, 0, 0, 0))(p, a, b, alpha, c, s))(l1, l2)
+
+        out = jax.jit(line, in_shardings=(rep, lanes, lanes, rep), out_shardings=(lanes, lanes))
     else:
         fn = jax.vmap(lambda p, l1, l2, a, b: equilibrium_data(p, l1, l2, a, b, ROOT_ITERATIONS),
                       in_axes=(None, 0, 0, 0, 0))

@@ -54,7 +54,7 @@ def numpy_baseline(p):
     vec = sp.lambdify((l1, l2, al), gzu, "numpy", cse=True)
     qmap = sp.lambdify((l1, l2, al), [xy[0], xy[1]], "math", cse=True)
     G = sp.lambdify((qx, qy, al), [sp.diff(V, x) for x in (qx, qy, al)], "math", cse=True)
-    J = sp.lambdify((qx, qy, al), sp.Matrix(lengths).jacobian(sp.Matrix([qx, qy, al])), "math", cse=True)
+    J = sp.lambdify((qx, qy, al), sp.Matrix(lengths).jacobian(sp.Matrix([qx, qy, al])).tolist(), "math", cse=True)
     return vec, qmap, G, J
 
 
