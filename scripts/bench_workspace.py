@@ -13,6 +13,8 @@ repeats; ratios are what to compare, since machines are shared and noisy):
   point computing ``Gz = AᵀG`` from the lambdified G and J, on a subsample,
   extrapolated to the grid;
 * FLOPs per point from XLA's cost analysis and the achieved GFLOP/s;
+* feasible equilibria per million evaluations, uniform grid against
+  ``--refine K`` from a grid 2**K times coarser in l1 and l2;
 * peak RSS of this process.
 
 Usage: python scripts/bench_workspace.py [--grid N1 N2 NA] [--repeats R]
@@ -93,6 +95,7 @@ def main():
     ap.add_argument("--grid", nargs=3, type=int, default=(100, 100, 400))
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--literal-points", type=int, default=20000)
+    ap.add_argument("--refine", type=int, default=3, help="levels for the refinement comparison")
     args = ap.parse_args()
     p = dejax.Params()
     grid = workspace.Grid(*args.grid)
@@ -151,6 +154,16 @@ def main():
     print(f"pipeline vs numpy: {rate['dejax pipeline'] / rate['numpy (sympy lambdify)']:.1f}x; "
           f"pipeline vs literal loop: {rate['dejax pipeline'] / r_literal:.0f}x")
     print(f"XLA cost analysis: {flops_pt:.0f} FLOP/point; achieved {flops_pt * n / t_kernel / 1e9:.2f} GFLOP/s")
+    # Adaptive refinement against a uniform grid of the same final (l1, l2) resolution.
+    k = args.refine
+    coarse = workspace.Grid(-(-(grid.n1 - 1) // 2**k) + 1, -(-(grid.n2 - 1) // 2**k) + 1, grid.na)
+    fine = workspace.Grid((coarse.n1 - 1) * 2**k + 1, (coarse.n2 - 1) * 2**k + 1, grid.na)
+    with tempfile.TemporaryDirectory() as d:
+        cu = workspace.build_workspace(p, fine, pathlib.Path(d) / "u.h5", quiet=True)
+        cr = workspace.build_workspace(p, coarse, pathlib.Path(d) / "r.h5", refine=k, quiet=True)
+    for name, c, g in (("uniform", cu, fine), (f"refine {k}", cr, coarse)):
+        print(f"{name:10s} grid {g.n1}x{g.n2}x{g.na}: {c['evaluated']:>12,} evaluations, {c['feasible']:>6,} feasible, "
+              f"{1e6 * c['feasible'] / c['evaluated']:8.1f} feasible per million evaluations")
     print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 
