@@ -457,8 +457,9 @@ def build_workspace(p: Params, grid: Grid, out, *, refine: int = 0, shard: tuple
         for level in range(refine + 1):
             if level > 0:
                 # Nodes of this level follow deterministically from the rows of earlier levels.
-                lev = g["level"][: state["rows"]] if level <= state["level"] else g["level"][()]
-                gi = g["grid_index"][: len(lev)]
+                # (after a resume the file was truncated to its last finished chunk)
+                lev = g["level"][()]
+                gi = g["grid_index"][()]
                 feasible_nodes = np.unique(gi[lev == level - 1][:, :2], axis=0)
                 nodes = lattice.children(feasible_nodes, level, evaluated)
                 evaluated = np.union1d(evaluated, lattice.encode(nodes))
