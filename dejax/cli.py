@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
-
 import contextlib
 import pathlib
+import sys
 
 from . import __version__
 
@@ -112,6 +111,8 @@ def cmd_reproduce(args) -> int:
     """The paper's results on the built-in defaults, as far as they are implemented."""
     import time
 
+    import numpy as np
+
     from . import io, model, plots, workspace
 
     out = pathlib.Path(args.out)
@@ -130,7 +131,7 @@ def cmd_reproduce(args) -> int:
     fig = out / "fig3_workspace.png"
     plots.plot_workspace(ws, fig, title=f"Fig. 3: {len(ws['q'])} feasible equilibria "
                                         f"({grid.n1}x{grid.n2}x{grid.na} grid)")
-    deg = __import__("numpy").degrees(ws["q"][:, 2])
+    deg = np.degrees(ws["q"][:, 2])
     st = ws["stable"]
     if not args.quiet:
         print(f"Algorithm 1 on the default {grid.n1} x {grid.n2} x {grid.na} grid ({elapsed:.1f} s):")

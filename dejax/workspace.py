@@ -20,6 +20,7 @@ times, only the (l1, l2) cells next to a feasible root.
 from __future__ import annotations
 
 import dataclasses as _dc
+import functools
 import json as _json
 from typing import NamedTuple
 
@@ -233,13 +234,13 @@ def _mesh():
     return jax.sharding.Mesh(devices, ("lines",))
 
 
-_CACHE: dict = {}
-
-
+@functools.cache
 def _compiled(kind: str):
-    """Jitted, device-sharded kernels, built once per process."""
-    if kind in _CACHE:
-        return _CACHE[kind]
+    """The jitted kernels, built once per process.
+
+    ``"lines"``: Gzu over a batch of grid lines, sharded across all devices.
+    ``"roots"``: root refinement and equilibrium data, on one device.
+    """
     mesh = _mesh()
     lanes = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("lines"))
     rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
@@ -256,7 +257,6 @@ def _compiled(kind: str):
         # fixed-size batches, so the program, hence every bit, is the same
         # whatever the device count.
         out = jax.jit(fn)
-    _CACHE[kind] = out
     return out
 
 
@@ -452,8 +452,8 @@ def build_workspace(p: Params, grid: Grid, out, *, refine: int = 0, shard: tuple
     g = f["equilibria"]
     done_chunks = 0
     try:
-        evaluated = np.sort(lattice.encode(lattice.level0()))
-        levels_nodes = {0: lattice.level0()}
+        nodes = lattice.level0()
+        evaluated = np.sort(lattice.encode(nodes))
         for level in range(refine + 1):
             if level > 0:
                 # Nodes of this level follow deterministically from the rows of earlier levels.
@@ -463,10 +463,8 @@ def build_workspace(p: Params, grid: Grid, out, *, refine: int = 0, shard: tuple
                 feasible_nodes = np.unique(gi[lev == level - 1][:, :2], axis=0)
                 nodes = lattice.children(feasible_nodes, level, evaluated)
                 evaluated = np.union1d(evaluated, lattice.encode(nodes))
-                levels_nodes[level] = nodes
             if level < state["level"]:
                 continue
-            nodes = levels_nodes[level]
             # Blocks of lines_per_device lines; a shard owns every n-th block of
             # level 0; ndev blocks make one chunk. Progress counts owned blocks,
             # so neither depends on the device count.
