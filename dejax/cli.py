@@ -35,11 +35,11 @@ def _load_params(path):
 @contextlib.contextmanager
 def _user_errors():
     """Turn the library's validation errors into one-line user errors."""
-    from . import io, model, workspace
+    from . import io, model, planning, workspace
 
     try:
         yield
-    except (io.FileError, model.ParamsError, workspace.WorkspaceError) as exc:
+    except (io.FileError, model.ParamsError, workspace.WorkspaceError, planning.PlanningError) as exc:
         raise UserError(str(exc)) from None
 
 
@@ -107,6 +107,75 @@ def cmd_plot_workspace(args) -> int:
     return 0
 
 
+def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed):
+    """Run one planning task; angles in degrees, frequency in Hz."""
+    import numpy as np
+
+    from . import planning
+
+    if profile == "quintic":
+        a, b = np.radians(a), np.radians(b)
+    else:
+        a = np.radians(a)
+    lo, hi = ws["q"][:, 2].min(), ws["q"][:, 2].max()
+    for name, val in (("alpha start" if profile == "quintic" else "center - amp", a if profile == "quintic" else np.radians(center) - abs(a)),
+                      ("alpha end" if profile == "quintic" else "center + amp", b if profile == "quintic" else np.radians(center) + abs(a))):
+        if not (lo - np.radians(planning.ALPHA_TOL_DEG) <= val <= hi + np.radians(planning.ALPHA_TOL_DEG)):
+            raise UserError(f"{name} = {np.degrees(val):.3f} deg is outside the workspace's range "
+                            f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
+    with _user_errors():
+        return planning.run_task(p, ws["q"], ws["stable"], profile, a, b, duration, np.radians(center),
+                                 max_iter=max_iter, seed=seed)
+
+
+def _summary_row(case, r, p) -> str:
+    if bool(r.report.diverged):
+        return f"{case:34s} {'False':>8s} {r.iterations:>5d}   zero dynamics diverged (qx blew up); no finite plan"
+    v = (r.report.u_max / p.gamma) ** 0.5 if r.report.u_max > 0 else 0.0
+    return (f"{case:34s} {str(bool(r.report.feasible)):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
+            f"{float(r.report.u_min):>9.4f} {float(r.report.u_max):>9.4f} {float(v):>9.0f}")
+
+
+SUMMARY_HEADER = (f"{'case':34s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>12s} {'u min [N]':>9s} "
+                  f"{'u max [N]':>9s} {'v max [V]':>9s}")
+
+
+def cmd_plan(args) -> int:
+    from . import io, plots
+
+    p = _load_params(args.params)
+    if not args.duration > 0:
+        raise UserError(f"--duration {args.duration!r} must be > 0 s")
+    if args.max_iter < 0:
+        raise UserError(f"--max-iter {args.max_iter} must be >= 0")
+    with _user_errors():
+        io.check_writable(args.out)
+        ws = io.read_workspace(args.workspace, expect_params=p)
+    if args.quintic is not None:
+        profile, (a, b), center = "quintic", args.quintic, 0.0
+    else:
+        profile, (a, b), center = "sine", args.sine, args.center
+        if not b > 0:
+            raise UserError(f"sine frequency {b!r} must be > 0 Hz")
+    r = _plan_task(p, ws, profile, a, b, args.duration, center, args.max_iter, args.seed)
+    from .control import Gains
+
+    with _user_errors():
+        io.write_trajectory(args.out, p, r, args.method, Gains().to_dict(),
+                            extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
+                                            "duration_s": args.duration, "seed": args.seed}})
+    fig = pathlib.Path(args.out).with_suffix(".png")
+    plots.plot_trajectory(r, p, fig, title=f"{profile} {a} {b} over {args.duration} s ({args.method})")
+    if not args.quiet:
+        print(SUMMARY_HEADER)
+        print(_summary_row(f"{profile} {a:g} {b:g} T={args.duration:g}", r, p))
+        if not bool(r.report.feasible):
+            print(f"infeasible: worst input margin {float(r.report.margin):.4f} N at t = "
+                  f"{float(r.report.worst_time):.4f} s after {r.iterations} iterations")
+        print(f"wrote {args.out} and {fig}")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     """The paper's results on the built-in defaults, as far as they are implemented."""
     import time
@@ -139,10 +208,38 @@ def cmd_reproduce(args) -> int:
         print(f"  alpha spans {deg.min():.2f} .. {deg.max():.2f} deg; {int(st.sum())} stable, "
               f"{int((~st).sum())} unstable; all stable where |alpha| >= 5 deg: {bool(st[abs(deg) >= 5].all())}")
         print(f"  wrote {ws_path} and {fig}")
-        print("Figs. 4 and 5 (Algorithm 2, trajectory planning and tracking) are not implemented yet "
-              "(issue 4); nothing was computed for them.")
+    # Algorithm 2, the paper's parametrization with its random retry.
+    from .control import Gains
+
+    cases = [
+        ("Fig. 4: quintic -24.27 -> +24.27 deg", "quintic", (-24.27, 24.27), 2.0, 0.0, "fig4"),
+        ("Fig. 5: sine 24 deg 0.5 Hz", "sine", (24.0, 0.5), 2.0, 0.0, "fig5"),
+        ("one side: quintic -24.27 -> -15 deg", "quintic", (-24.27, -15.0), 1.0, 0.0, "side_quintic"),
+        ("one side: sine 2 deg 0.5 Hz about -20", "sine", (2.0, 0.5), 2.0, -20.0, "side_sine"),
+    ]
+    rows = []
+    for label, profile, (a, b), T, center, stem in cases:
+        r = _plan_task(p, ws, profile, a, b, T, center, max_iter=REPRODUCE_MAX_ITER, seed=0)
+        io.write_trajectory(out / f"{stem}.h5", p, r, "random", Gains().to_dict(),
+                            extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
+                                            "duration_s": T}})
+        plots.plot_trajectory(r, p, out / f"{stem}.png", title=label + " (paper parametrization)")
+        rows.append(_summary_row(label, r, p))
+    if not args.quiet:
+        print("Algorithm 2 (paper parametrization: alpha and qy planned, qx from the zero dynamics, "
+              f"random hump retry, max_iter={REPRODUCE_MAX_ITER}), tracked by PFL (KP=100, KD=10):")
+        print(SUMMARY_HEADER)
+        for row in rows:
+            print(row)
+        print("The crossings (Figs. 4-5) need inputs far outside U in this parametrization on this robot: "
+              "the nearly incompressible backbone turns sub-millimetre qy fit errors into newtons. "
+              "A band-following parametrization is not implemented yet (issue 4).")
+        print(f"wrote the trajectories and figures to {out}")
     return 0
 
+
+REPRODUCE_MAX_ITER = 20
+"""Random-retry iterations per case in ``dejax reproduce``."""
 
 REPRODUCE_GRID = (200, 200, 400)
 """The paper's grid (design.md §3), ≈ 10 s on a 2-core laptop CPU."""
@@ -190,9 +287,29 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument("--quiet", action="store_true")
     pw.set_defaults(func=cmd_plot_workspace)
 
+    pp = sub.add_parser("plan", help="Algorithm 2: plan and track a task-space trajectory",
+                        description="Algorithm 2 (paper parametrization): plan alpha, fit qy over the "
+                                    "workspace, add a correction hump, integrate the zero dynamics for qx, "
+                                    "check u in U, track with PFL. Angles in degrees, FREQ in Hz, T in s.")
+    pp.add_argument("--workspace", required=True, help="workspace HDF5 file (from 'dejax workspace')")
+    pp.add_argument("--out", required=True, help="trajectory HDF5 file; the figure goes beside it (.png)")
+    prof = pp.add_mutually_exclusive_group(required=True)
+    prof.add_argument("--quintic", nargs=2, type=float, metavar=("A0", "A1"), help="quintic from A0 to A1 [deg]")
+    prof.add_argument("--sine", nargs=2, type=float, metavar=("AMP", "FREQ"), help="C + AMP sin(2 pi FREQ t)")
+    pp.add_argument("--center", type=float, default=0.0, help="sine centre C [deg] (default 0)")
+    pp.add_argument("--duration", type=float, required=True, help="duration T [s]")
+    pp.add_argument("--method", choices=["random"], default="random",
+                    help="hump search: 'random' (the paper's retry loop)")
+    pp.add_argument("--max-iter", type=int, default=200, help="random-retry iterations (default 200)")
+    pp.add_argument("--seed", type=int, default=0)
+    pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
+    pp.add_argument("--quiet", action="store_true")
+    pp.set_defaults(func=cmd_plan)
+
     r = sub.add_parser("reproduce", help="the paper's results on the built-in defaults",
                        description="Reproduce the paper's results on the built-in model: the workspace "
-                                   "(Algorithm 1) on the 200 x 200 x 400 grid and Fig. 3.")
+                                   "(Algorithm 1) on the 200 x 200 x 400 grid, Fig. 3, and the Fig. 4 "
+                                   "and Fig. 5 planning cases with two within-side moves.")
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)

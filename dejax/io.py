@@ -167,3 +167,51 @@ def read_workspace(path: str | os.PathLike, expect_params: Params | None = None)
             f"workspace file {str(path)!r} was made with other parameters than those requested "
             f"(differs in: {', '.join(diff)}); rebuild it with 'dejax workspace --params ...'")
     return ws
+
+
+def write_trajectory(path: str | os.PathLike, params: Params, result, method: str, gains: dict,
+                     extra: dict | None = None) -> None:
+    """Write a planned and tracked trajectory (design.md §4 layout), atomically.
+
+    Args:
+        path: output file.
+        params: model parameters.
+        result: a ``planning.TaskResult``.
+        method: planning method name.
+        gains: controller gains (JSON-able).
+        extra: further root attributes (JSON-able).
+    """
+    from .model import voltage_from_input
+
+    path = check_writable(path)
+    tmp = partial_path(path)
+    pl, cl = result.plan, result.closed_loop
+    try:
+        with h5py.File(tmp, "w") as f:
+            write_header(f, params)
+            f["t"] = np.asarray(pl.t)
+            g = f.create_group("planned")
+            g["q"], g["qd"], g["qdd"] = np.asarray(pl.q), np.asarray(pl.qd), np.asarray(pl.qdd)
+            g["z"], g["u"] = np.asarray(pl.z), np.asarray(pl.u)
+            g["voltage"] = np.asarray(voltage_from_input(params, pl.u))
+            g["qy_fit_chebyshev"] = np.asarray(result.fit.coeffs)
+            g["qy_fit_chebyshev"].attrs["alpha_range_rad"] = [float(result.fit.lo), float(result.fit.hi)]
+            c = f.create_group("closed_loop")
+            c["q"], c["u"] = np.asarray(cl.q), np.asarray(cl.u)
+            rep = result.report
+            f.attrs["feasible"] = bool(rep.feasible)
+            f.attrs["method"] = method
+            f.attrs["iterations"] = int(result.iterations)
+            f.attrs["hump"] = json.dumps({k: float(v) for k, v in result.hump._asdict().items()})
+            f.attrs["gains"] = json.dumps(gains)
+            f.attrs["report"] = json.dumps({
+                "u_min": float(rep.u_min), "u_max": float(rep.u_max), "worst_time": float(rep.worst_time),
+                "margin": float(rep.margin), "tracking_max": result.tracking_max,
+                "tracking_rms": result.tracking_rms, "closed_loop_u_in_U": result.closed_loop_u_ok,
+                "wall_time_s": result.wall_time_s, "qy_fit_rms_m": float(result.fit.rms)})
+            for k, v in (extra or {}).items():
+                f.attrs[k] = json.dumps(v)
+        finalize(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

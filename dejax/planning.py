@@ -247,13 +247,15 @@ def _qxdd(p: Params, qx: Array, qxd: Array, qy3, al3) -> Array:
     return -(j0[1] * p.m * qy3[2] + j0[2] * p.Jp * al3[2] + rest) / (j0[0] * p.m)
 
 
-def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float, dt: float) -> Plan:
+def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float, dt: float,
+         qxd0: float = 0.0) -> Plan:
     """Steps 3–4 of Algorithm 2: integrate eq. (6) for qx and compute u along the plan.
 
     Args:
         p: model parameters.
         alpha_fn, qy_fn: planned α(t) [rad] and qy(t) [m] (jnp functions of t).
-        qx0: qx at t = 0 [m] (q_start's; the plan starts at rest).
+        qx0: qx at t = 0 [m] (q_start's).
+        qxd0: q̇x at t = 0 [m/s] (0 for a start at rest).
         duration: T [s]; the plan has ``round(T/dt) + 1`` samples.
         dt: RK4 step [s].
     """
@@ -270,7 +272,7 @@ def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float
         k4 = rhs(x + dt * k3, t + dt)
         return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), x
 
-    x0 = jnp.array([qx0, 0.0])
+    x0 = jnp.array([qx0, qxd0])
     xN, xs = jax.lax.scan(step, x0, ts[:-1])
     xs = jnp.concatenate([xs, xN[None]])
     qy3 = jax.vmap(lambda t: jnp.stack(derivatives(qy_fn, t)))(ts)
@@ -299,6 +301,7 @@ class Feasibility(NamedTuple):
         u_min, u_max: extreme inputs [N].
         worst_time: time of the largest violation (or of the smallest margin) [s].
         margin: ``min(u, û − u)`` over the plan [N]; negative when infeasible.
+        diverged: the zero dynamics blew up (non-finite or |u| > 1e3 û).
     """
 
     feasible: Array
@@ -306,6 +309,7 @@ class Feasibility(NamedTuple):
     u_max: Array
     worst_time: Array
     margin: Array
+    diverged: Array
 
 
 FEASIBILITY_TOL = 1e-9
@@ -317,8 +321,9 @@ def feasibility(p: Params, pl: Plan) -> Feasibility:
     """Check ``u ∈ U`` at every sample (within ``FEASIBILITY_TOL · û``)."""
     margins = jnp.minimum(pl.u, p.u_max - pl.u).min(axis=1)
     k = jnp.argmin(margins)
-    ok = jnp.all(jnp.isfinite(pl.u)) & (margins[k] >= -FEASIBILITY_TOL * p.u_max)
-    return Feasibility(ok, pl.u.min(), pl.u.max(), pl.t[k], margins[k])
+    diverged = ~jnp.all(jnp.isfinite(pl.u)) | (jnp.max(jnp.abs(pl.u)) > 1e3 * p.u_max)
+    ok = ~diverged & (margins[k] >= -FEASIBILITY_TOL * p.u_max)
+    return Feasibility(ok, pl.u.min(), pl.u.max(), pl.t[k], margins[k], diverged)
 
 
 # --------------------------------------------------------------------------
@@ -334,7 +339,7 @@ class RetryResult(NamedTuple):
 
 
 def random_retry(p: Params, alpha_fn: TimeFn, fit: QyFit, qx0: float, duration: float, dt: float,
-                 max_iter: int = 200, seed: int = 0, max_height: float = 1e-4) -> RetryResult:
+                 max_iter: int = 200, seed: int = 0, max_height: float = 1e-4, qxd0: float = 0.0) -> RetryResult:
     """Algorithm 2's main loop: random humps until ``u(t) ∈ U`` or ``max_iter``.
 
     Iteration 0 is the plan without a hump. Each further iteration draws a
@@ -348,7 +353,7 @@ def random_retry(p: Params, alpha_fn: TimeFn, fit: QyFit, qx0: float, duration: 
     @jax.jit
     def attempt(h: Hump):
         hf = hump_fn(h, duration)
-        pl = plan(p, alpha_fn, lambda t: qy_of_alpha(fit, alpha_fn(t)) + hf(t), qx0, duration, dt)
+        pl = plan(p, alpha_fn, lambda t: qy_of_alpha(fit, alpha_fn(t)) + hf(t), qx0, duration, dt, qxd0)
         return pl, feasibility(p, pl)
 
     rng = np.random.default_rng(seed)
@@ -366,3 +371,98 @@ def random_retry(p: Params, alpha_fn: TimeFn, fit: QyFit, qx0: float, duration: 
         if bool(rep.feasible):
             break
     return RetryResult(best[0], best[1], best[2], it, time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------
+# Tasks: from requested angles to a planned and tracked trajectory
+# --------------------------------------------------------------------------
+
+ALPHA_TOL_DEG = 0.5
+"""Largest allowed gap [deg] between a requested angle and the workspace's nearest equilibrium."""
+
+
+class PlanningError(ValueError):
+    """A planning request that cannot be met (reported as a user error)."""
+
+
+def nearest_equilibrium(ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float,
+                        tol_deg: float = ALPHA_TOL_DEG) -> np.ndarray:
+    """The workspace equilibrium nearest in α (stable ones preferred), f64[3].
+
+    Raises:
+        PlanningError: when no equilibrium lies within ``tol_deg`` of α.
+    """
+    gap = np.abs(ws_q[:, 2] - alpha)
+    for mask in (ws_stable.astype(bool), np.ones(len(ws_q), bool)):
+        if mask.any() and gap[mask].min() <= np.radians(tol_deg):
+            k = np.nonzero(mask)[0][np.argmin(gap[mask])]
+            return ws_q[k]
+    lo, hi = np.degrees(ws_q[:, 2].min()), np.degrees(ws_q[:, 2].max())
+    raise PlanningError(f"no equilibrium within {tol_deg} deg of alpha={np.degrees(alpha):.3f} deg in the "
+                        f"workspace (its equilibria span {lo:.2f} .. {hi:.2f} deg)")
+
+
+class TaskResult(NamedTuple):
+    """A planned, tracked trajectory and its reports."""
+
+    plan: Plan
+    report: Feasibility
+    hump: Hump
+    iterations: int
+    wall_time_s: float
+    fit: QyFit
+    closed_loop: object
+    tracking_max: float
+    tracking_rms: float
+    closed_loop_u_ok: bool
+
+
+def run_task(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, profile: str, a: float, b: float,
+             duration: float, center: float = 0.0, dt: float = 1e-4, max_iter: int = 200,
+             seed: int = 0) -> TaskResult:
+    """Plan (paper parametrization, random retry) and track one task.
+
+    Args:
+        p: model parameters.
+        ws_q, ws_stable: the workspace equilibria and their stability flags.
+        profile: ``"quintic"`` (a, b = α_start, α_end [rad]) or ``"sine"``
+            (a, b = amplitude [rad], frequency [Hz]; ``center`` [rad]).
+        duration: T [s].
+        dt: step [s] of the plan and of the closed loop.
+        max_iter: random-retry iterations.
+        seed: random-retry seed.
+    """
+    from . import simulate
+
+    if not duration > 0:
+        raise PlanningError(f"duration={duration!r} must be > 0 s")
+    if profile == "quintic":
+        q_start = nearest_equilibrium(ws_q, ws_stable, a)
+        q_end = nearest_equilibrium(ws_q, ws_stable, b)
+        alpha_fn = quintic(q_start[2], q_end[2], duration)
+        lo_q, hi_q = q_start, q_end
+    elif profile == "sine":
+        q_start = nearest_equilibrium(ws_q, ws_stable, center)
+        lo_q = nearest_equilibrium(ws_q, ws_stable, center - abs(a))
+        hi_q = nearest_equilibrium(ws_q, ws_stable, center + abs(a))
+        alpha_fn = sinusoid(a, b, q_start[2])
+    else:
+        raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
+    path = path_through_set(ws_q, lo_q, hi_q)
+    fit = fit_qy(path, lo_q, hi_q)
+    # A sinusoid starts moving: start q̇x on the equilibrium set's slope dqx/dα
+    # (local least-squares line through the path near α(0)) times α̇(0).
+    _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))
+    near = path[np.argsort(np.abs(path[:, 2] - q_start[2]))[:7]]
+    slope = np.polyfit(near[:, 2], near[:, 0], 1)[0] if len(near) >= 2 else 0.0
+    res = random_retry(p, alpha_fn, fit, float(q_start[0]), duration, dt, max_iter=max_iter, seed=seed,
+                       qxd0=float(slope * alpha_d0))
+    pl = res.plan
+    cl = simulate.closed_loop(p, control.Gains(), pl.q[0], pl.qd[0], pl.ref, dt)
+    err = np.abs(np.asarray(cl.q - pl.q))
+    finite = bool(np.isfinite(err).all())
+    u = np.asarray(cl.u)
+    return TaskResult(pl, res.report, res.hump, res.iterations, res.wall_time_s, fit, cl,
+                      float(err.max()) if finite else float("inf"),
+                      float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
+                      bool(finite and (u >= 0).all() and (u <= p.u_max).all()))

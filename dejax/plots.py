@@ -50,3 +50,49 @@ def plot_workspace(ws, path, title: str | None = None) -> None:
     if title:
         fig.suptitle(title)
     _save(fig, path)
+
+
+def plot_trajectory(result, params, path, title: str | None = None) -> None:
+    """Planned against closed-loop q, the inputs with their bounds, and the voltages."""
+    pl, cl = result.plan, result.closed_loop
+    t = np.asarray(pl.t)
+    q, qc = np.asarray(pl.q), np.asarray(cl.q)
+    fig, axs = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    scale = [(1e3, "qx [mm]"), (1e3, "qy [mm]"), (180 / np.pi, "α [deg]")]
+    for k, (s, lab) in enumerate(scale):
+        ax = axs[k, 0]
+        ax.plot(t, s * q[:, k], label="planned")
+        ax.plot(t, s * qc[:, k], "--", label="closed loop")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axs[0, 0].legend()
+    u, uc = np.asarray(pl.u), np.asarray(cl.u)
+    ax = axs[0, 1]
+    for i in range(2):
+        ax.plot(t, u[:, i], label=f"u{i + 1} planned")
+        ax.plot(t, uc[:, i], "--", label=f"u{i + 1} closed loop")
+    ax.axhline(0, color="k", lw=0.8)
+    ax.axhline(float(params.u_max), color="k", lw=0.8, ls=":", label="û")
+    ax.set_ylabel("u [N]")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    ax = axs[1, 1]
+    v = np.sign(u) * np.sqrt(np.abs(u) / float(params.gamma))
+    for i in range(2):
+        ax.plot(t, 1e-3 * v[:, i], label=f"v{i + 1} planned (negative = infeasible)")
+    ax.axhline(1e-3 * float(params.v_max), color="k", lw=0.8, ls=":")
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_ylabel("voltage [kV]")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    ax = axs[2, 1]
+    ax.semilogy(t, np.maximum(np.linalg.norm((qc - q) * np.array([1, 1, params.a]), axis=1), 1e-16))
+    ax.set_ylabel("|q − q_planned| [m]")
+    ax.grid(alpha=0.3)
+    for ax in axs[2]:
+        ax.set_xlabel("t [s]")
+    rep = result.report
+    fig.suptitle(title or "", fontsize=10)
+    axs[2, 1].set_title(f"feasible={bool(rep.feasible)}  u in [{float(rep.u_min):.3f}, {float(rep.u_max):.3f}] N  "
+                        f"iterations={result.iterations}", fontsize=8)
+    _save(fig, path)

@@ -81,3 +81,50 @@ def test_plot_workspace_bad_file(tmp_path):
 def test_main_returns_2_on_user_error(capsys):
     assert cli.main(["workspace", "--out", "/nonexistent-dir/x.h5", "--quiet"]) == 2
     assert "dejax: error:" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def small_workspace(tmp_path_factory):
+    out = tmp_path_factory.mktemp("plan") / "w.h5"
+    assert run("workspace", "--out", str(out), "--grid", "100", "100", "200", "--quiet").returncode == 0
+    return out
+
+
+def test_plan_end_to_end(tmp_path, small_workspace):
+    out = tmp_path / "traj.h5"
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), "--quintic", "-24.27", "-15",
+            "--duration", "1", "--max-iter", "3", "--quiet")
+    assert r.returncode == 0, r.stderr
+    import h5py
+    with h5py.File(out, "r") as f:
+        assert bool(f.attrs["feasible"]) and f.attrs["method"] == "random"
+        n = f["t"].shape[0]
+        for name in ("planned/q", "planned/z", "planned/u", "planned/voltage", "closed_loop/q", "closed_loop/u"):
+            assert f[name].shape[0] == n
+        for key in ("iterations", "hump", "params", "gains"):
+            assert key in f.attrs
+    assert out.with_suffix(".png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--quintic", "-24", "-15", "--duration", "0"], "must be > 0"),
+    (["--quintic", "-24", "40", "--duration", "1"], "outside the workspace's range"),
+    (["--quintic", "-24", "-15", "--duration", "1", "--method", "annealing"], "invalid choice"),
+    (["--sine", "2", "0", "--duration", "1"], "frequency"),
+])
+def test_plan_bad_input(tmp_path, small_workspace, extra, message):
+    out = tmp_path / "t.h5"
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), *extra, "--quiet")
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not out.exists() and not io.partial_path(out).exists()
+
+
+def test_plan_bad_workspace(tmp_path, small_workspace):
+    r = run("plan", "--workspace", str(tmp_path / "none.h5"), "--out", str(tmp_path / "t.h5"),
+            "--quintic", "-24", "-15", "--duration", "1")
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    p = tmp_path / "p.json"
+    p.write_text(json.dumps({"m": 0.03}))
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(tmp_path / "t.h5"), "--params", str(p),
+            "--quintic", "-24", "-15", "--duration", "1")
+    assert r.returncode == 2 and "other parameters" in r.stderr

@@ -13,7 +13,10 @@ DT = 1e-4
 @pytest.fixture(scope="module")
 def ws(tmp_path_factory, params):
     path = tmp_path_factory.mktemp("plan") / "ws.h5"
-    workspace.build_workspace(params, workspace.Grid(120, 120, 240), path, quiet=True)
+    # The reproduce grid. The paper parametrization is sensitive to which
+    # equilibria the qy fit sees: on a 120 x 120 x 240 grid the within-side
+    # sinusoid below diverges (see the README).
+    workspace.build_workspace(params, workspace.Grid(200, 200, 400), path, quiet=True)
     return io.read_workspace(path)
 
 
@@ -102,3 +105,24 @@ def test_paper_crossing_is_infeasible_and_reported(params, ws):
     assert not bool(r.report.feasible)
     assert float(r.report.u_max) > params.u_max or float(r.report.u_min) < 0
     assert r.iterations == 3
+
+
+def test_within_side_sinusoid_is_feasible_and_tracked(params, ws):
+    # 2°, 0.5 Hz about the stable pose nearest −20°, 2 s: u ∈ U, and the
+    # closed loop tracks it to < 1e-5 (measured 3e-13).
+    r = planning.run_task(params, ws["q"], ws["stable"], "sine", np.radians(2.0), 0.5, 2.0, np.radians(-20.0),
+                          max_iter=5)
+    assert bool(r.report.feasible), r.report
+    assert r.closed_loop_u_ok and r.tracking_max < 1e-5
+
+
+def test_unstable_start_is_reported_as_diverged_not_nan(params, ws):
+    # A sine about the unstable straight pose: the zero dynamics blow up; the
+    # report says so instead of returning NaN as a plan.
+    r = planning.run_task(params, ws["q"], ws["stable"], "sine", np.radians(24.0), 0.5, 2.0, 0.0, max_iter=1)
+    assert bool(r.report.diverged) and not bool(r.report.feasible)
+
+
+def test_no_equilibrium_near_requested_angle_is_an_error(params, ws):
+    with pytest.raises(planning.PlanningError, match="no equilibrium within"):
+        planning.nearest_equilibrium(ws["q"], ws["stable"], np.radians(40.0))
