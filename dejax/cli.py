@@ -115,12 +115,14 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed):
 
     if profile == "quintic":
         a, b = np.radians(a), np.radians(b)
+        ends = {"alpha start": a, "alpha end": b}
     else:
         a = np.radians(a)
+        ends = {"center - amp": np.radians(center) - abs(a), "center + amp": np.radians(center) + abs(a)}
     lo, hi = ws["q"][:, 2].min(), ws["q"][:, 2].max()
-    for name, val in (("alpha start" if profile == "quintic" else "center - amp", a if profile == "quintic" else np.radians(center) - abs(a)),
-                      ("alpha end" if profile == "quintic" else "center + amp", b if profile == "quintic" else np.radians(center) + abs(a))):
-        if not (lo - np.radians(planning.ALPHA_TOL_DEG) <= val <= hi + np.radians(planning.ALPHA_TOL_DEG)):
+    tol = np.radians(planning.ALPHA_TOL_DEG)
+    for name, val in ends.items():
+        if not (lo - tol <= val <= hi + tol):
             raise UserError(f"{name} = {np.degrees(val):.3f} deg is outside the workspace's range "
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
     with _user_errors():
