@@ -169,6 +169,11 @@ def read_workspace(path: str | os.PathLike, expect_params: Params | None = None)
     return ws
 
 
+def _json_finite(d: dict) -> str:
+    """JSON with non-finite numbers written as null (strict JSON has no inf/NaN)."""
+    return json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()})
+
+
 def write_trajectory(path: str | os.PathLike, params: Params, result, method: str, gains: dict,
                      extra: dict | None = None) -> None:
     """Write a planned and tracked trajectory (design.md §4 layout), atomically.
@@ -204,11 +209,12 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
             f.attrs["iterations"] = int(result.iterations)
             f.attrs["hump"] = json.dumps({k: float(v) for k, v in result.hump._asdict().items()})
             f.attrs["gains"] = json.dumps(gains)
-            f.attrs["report"] = json.dumps({
+            f.attrs["report"] = _json_finite({
                 "u_min": float(rep.u_min), "u_max": float(rep.u_max), "worst_time": float(rep.worst_time),
                 "margin": float(rep.margin), "tracking_max": result.tracking_max,
                 "tracking_rms": result.tracking_rms, "closed_loop_u_in_U": result.closed_loop_u_ok,
-                "wall_time_s": result.wall_time_s, "qy_fit_rms_m": float(result.fit.rms)})
+                "wall_time_s": result.wall_time_s, "qy_fit_rms_m": float(result.fit.rms),
+                "diverged": bool(rep.diverged)})
             for k, v in (extra or {}).items():
                 f.attrs[k] = json.dumps(v)
         finalize(path)
