@@ -107,7 +107,7 @@ def cmd_plot_workspace(args) -> int:
     return 0
 
 
-def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed):
+def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametrization="band"):
     """Run one planning task; angles in degrees, frequency in Hz."""
     import numpy as np
 
@@ -126,19 +126,19 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed):
             raise UserError(f"{name} = {np.degrees(val):.3f} deg is outside the workspace's range "
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
     with _user_errors():
-        return planning.run_task(p, ws["q"], ws["stable"], profile, a, b, duration, np.radians(center),
-                                 max_iter=max_iter, seed=seed)
+        return planning.run_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
+                                 max_iter=max_iter, seed=seed, parametrization=parametrization)
 
 
 def _summary_row(case, r, p) -> str:
     if bool(r.report.diverged):
-        return f"{case:34s} {'False':>8s} {r.iterations:>5d}   zero dynamics diverged (qx blew up); no finite plan"
+        return f"{case:44s} {'False':>8s} {r.iterations:>5d}   zero dynamics diverged (qx blew up); no finite plan"
     v = (r.report.u_max / p.gamma) ** 0.5 if r.report.u_max > 0 else 0.0
-    return (f"{case:34s} {str(bool(r.report.feasible)):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
+    return (f"{case:44s} {str(bool(r.report.feasible)):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
             f"{float(r.report.u_min):>9.4f} {float(r.report.u_max):>9.4f} {float(v):>9.0f}")
 
 
-SUMMARY_HEADER = (f"{'case':34s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>12s} {'u min [N]':>9s} "
+SUMMARY_HEADER = (f"{'case':44s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>12s} {'u min [N]':>9s} "
                   f"{'u max [N]':>9s} {'v max [V]':>9s}")
 
 
@@ -159,7 +159,7 @@ def cmd_plan(args) -> int:
         profile, (a, b), center = "sine", args.sine, args.center
         if not b > 0:
             raise UserError(f"sine frequency {b!r} must be > 0 Hz")
-    r = _plan_task(p, ws, profile, a, b, args.duration, center, args.max_iter, args.seed)
+    r = _plan_task(p, ws, profile, a, b, args.duration, center, args.max_iter, args.seed, args.parametrization)
     from .control import Gains
 
     with _user_errors():
@@ -167,7 +167,8 @@ def cmd_plan(args) -> int:
                             extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
                                             "duration_s": args.duration, "seed": args.seed}})
     fig = pathlib.Path(args.out).with_suffix(".png")
-    plots.plot_trajectory(r, p, fig, title=f"{profile} {a} {b} over {args.duration} s ({args.method})")
+    plots.plot_trajectory(r, p, fig, title=f"{profile} {a} {b} over {args.duration} s "
+                                           f"({args.parametrization}, {args.method})")
     if not args.quiet:
         print(SUMMARY_HEADER)
         print(_summary_row(f"{profile} {a:g} {b:g} T={args.duration:g}", r, p))
@@ -210,32 +211,35 @@ def cmd_reproduce(args) -> int:
         print(f"  alpha spans {deg.min():.2f} .. {deg.max():.2f} deg; {int(st.sum())} stable, "
               f"{int((~st).sum())} unstable; all stable where |alpha| >= 5 deg: {bool(st[abs(deg) >= 5].all())}")
         print(f"  wrote {ws_path} and {fig}")
-    # Algorithm 2, the paper's parametrization with its random retry.
+    # Algorithm 2 in both parametrizations, on the same cases.
     from .control import Gains
 
     cases = [
         ("Fig. 4: quintic -24.27 -> +24.27 deg", "quintic", (-24.27, 24.27), 2.0, 0.0, "fig4"),
         ("Fig. 5: sine 24 deg 0.5 Hz", "sine", (24.0, 0.5), 2.0, 0.0, "fig5"),
         ("one side: quintic -24.27 -> -15 deg", "quintic", (-24.27, -15.0), 1.0, 0.0, "side_quintic"),
-        ("one side: sine 2 deg 0.5 Hz about -20", "sine", (2.0, 0.5), 2.0, -20.0, "side_sine"),
+        ("one side: sine 5 deg 1 Hz about -15", "sine", (5.0, 1.0), 2.0, -15.0, "side_sine"),
     ]
     rows = []
     for label, profile, (a, b), T, center, stem in cases:
-        r = _plan_task(p, ws, profile, a, b, T, center, max_iter=REPRODUCE_MAX_ITER, seed=0)
-        io.write_trajectory(out / f"{stem}.h5", p, r, "random", Gains().to_dict(),
-                            extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
-                                            "duration_s": T}})
-        plots.plot_trajectory(r, p, out / f"{stem}.png", title=label + " (paper parametrization)")
-        rows.append(_summary_row(label, r, p))
+        for par in ("band", "paper"):
+            r = _plan_task(p, ws, profile, a, b, T, center, max_iter=REPRODUCE_MAX_ITER, seed=0,
+                           parametrization=par)
+            io.write_trajectory(out / f"{stem}_{par}.h5", p, r, "random", Gains().to_dict(),
+                                extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
+                                                "duration_s": T}})
+            plots.plot_trajectory(r, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
+            rows.append(_summary_row(f"{label} [{par}]", r, p))
     if not args.quiet:
-        print("Algorithm 2 (paper parametrization: alpha and qy planned, qx from the zero dynamics, "
-              f"random hump retry, max_iter={REPRODUCE_MAX_ITER}), tracked by PFL (KP=100, KD=10):")
+        print(f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "
+              "tracked by PFL (KP=100, KD=10). 'band' plans qy and alpha along the band's exact centreline "
+              "and is the one to use; 'paper' fits qy = P10(alpha) and is shown for comparison:")
         print(SUMMARY_HEADER)
         for row in rows:
             print(row)
-        print("The crossings (Figs. 4-5) need inputs far outside U in this parametrization on this robot: "
-              "the nearly incompressible backbone turns sub-millimetre qy fit errors into newtons. "
-              "A band-following parametrization is not implemented yet (issue 4).")
+        print("Within one side the band parametrization keeps u well inside U where the paper's qy fit "
+              "does not. The crossings (Figs. 4-5) leave U in both: every zero dynamics is unstable "
+              "near the straight pose for all u in U (README, 'Crossing the middle').")
         print(f"wrote the trajectories and figures to {out}")
     return 0
 
@@ -248,6 +252,8 @@ REPRODUCE_GRID = (200, 200, 400)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .planning import PARAMETRIZATIONS
+
     ap = _Parser(
         prog="dejax",
         description="Workspace and input-feasible trajectory planning for a bistable DEA soft robot.",
@@ -290,9 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     pw.set_defaults(func=cmd_plot_workspace)
 
     pp = sub.add_parser("plan", help="Algorithm 2: plan and track a task-space trajectory",
-                        description="Algorithm 2 (paper parametrization): plan alpha, fit qy over the "
-                                    "workspace, add a correction hump, integrate the zero dynamics for qx, "
-                                    "check u in U, track with PFL. Angles in degrees, FREQ in Hz, T in s.")
+                        description="Algorithm 2: plan qy and alpha (along the band's centreline, or the "
+                                    "paper's alpha with a qy fit), add a correction hump, integrate the zero "
+                                    "dynamics for qx, check u in U, track with PFL. Angles in degrees, FREQ in "
+                                    "Hz, T in s.")
     pp.add_argument("--workspace", required=True, help="workspace HDF5 file (from 'dejax workspace')")
     pp.add_argument("--out", required=True, help="trajectory HDF5 file; the figure goes beside it (.png)")
     prof = pp.add_mutually_exclusive_group(required=True)
@@ -302,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--duration", type=float, required=True, help="duration T [s]")
     pp.add_argument("--method", choices=["random"], default="random",
                     help="hump search: 'random' (the paper's retry loop)")
+    pp.add_argument("--parametrization", choices=list(PARAMETRIZATIONS), default="band",
+                    help="band (default): qy and alpha along the band's exact centreline, walked in qx; "
+                         "paper: alpha planned, qy = P10(alpha) fitted over the equilibria")
     pp.add_argument("--max-iter", type=int, default=200, help="random-retry iterations (default 200)")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")

@@ -174,6 +174,18 @@ def _json_finite(d: dict) -> str:
     return json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()})
 
 
+def _write_path(g, parametrization: str, path) -> dict:
+    """Store the fitted path of a plan; return its summary numbers for the report."""
+    if parametrization == "paper":
+        g["qy_fit_chebyshev"] = np.asarray(path.coeffs)
+        g["qy_fit_chebyshev"].attrs["alpha_range_rad"] = [float(path.lo), float(path.hi)]
+        return {"qy_fit_rms_m": float(path.rms)}
+    g["band_centre_chebyshev"] = np.asarray(path.centre)
+    g["band_centre_chebyshev"].attrs["rows"] = "qx [m], qy [m], alpha [rad]"
+    g["band_centre_chebyshev"].attrs["station_range_m"] = [float(path.lo), float(path.hi)]
+    return {"band_interp_error_m": float(path.interp_error), "band_static_margin_N": float(path.margin)}
+
+
 def write_trajectory(path: str | os.PathLike, params: Params, result, method: str, gains: dict,
                      extra: dict | None = None) -> None:
     """Write a planned and tracked trajectory (design.md §4 layout), atomically.
@@ -199,13 +211,13 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
             g["q"], g["qd"], g["qdd"] = np.asarray(pl.q), np.asarray(pl.qd), np.asarray(pl.qdd)
             g["z"], g["u"] = np.asarray(pl.z), np.asarray(pl.u)
             g["voltage"] = np.asarray(voltage_from_input(params, pl.u))
-            g["qy_fit_chebyshev"] = np.asarray(result.fit.coeffs)
-            g["qy_fit_chebyshev"].attrs["alpha_range_rad"] = [float(result.fit.lo), float(result.fit.hi)]
+            path_info = _write_path(g, result.parametrization, result.path)
             c = f.create_group("closed_loop")
             c["q"], c["u"] = np.asarray(cl.q), np.asarray(cl.u)
             rep = result.report
             f.attrs["feasible"] = bool(rep.feasible)
             f.attrs["method"] = method
+            f.attrs["parametrization"] = result.parametrization
             f.attrs["iterations"] = int(result.iterations)
             f.attrs["hump"] = json.dumps({k: float(v) for k, v in result.hump._asdict().items()})
             f.attrs["gains"] = json.dumps(gains)
@@ -213,8 +225,7 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
                 "u_min": float(rep.u_min), "u_max": float(rep.u_max), "worst_time": float(rep.worst_time),
                 "margin": float(rep.margin), "tracking_max": result.tracking_max,
                 "tracking_rms": result.tracking_rms, "closed_loop_u_in_U": result.closed_loop_u_ok,
-                "wall_time_s": result.wall_time_s, "qy_fit_rms_m": float(result.fit.rms),
-                "diverged": bool(rep.diverged)})
+                "wall_time_s": result.wall_time_s, "diverged": bool(rep.diverged), **path_info})
             for k, v in (extra or {}).items():
                 f.attrs[k] = json.dumps(v)
         finalize(path)

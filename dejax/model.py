@@ -325,6 +325,22 @@ def potential(p: Params, q: Array) -> Array:
     return beam_energy(p, q) + dea_energy(p, q) + p.m * p.g * q[1]
 
 
+def passive_force(p: Params, q: Array) -> Array:
+    """Backbone and gravity part of G, ``∇(V_b + m g qy)`` [N, N, N m]: f64[3].
+
+    The DEA part of G is ``Jᵀ ∂V_DEA/∂l``, so it drops out of anything
+    projected on the annihilator J0; using this part alone avoids cancelling
+    the ≈ 2.5 N DEA pre-tensions against each other.
+    """
+    return jax.grad(lambda qq: beam_energy(p, qq) + p.m * p.g * qq[1])(q)
+
+
+def static_input(p: Params, q: Array) -> Array:
+    """Input that holds q at rest, ``u = (J Jᵀ)⁻¹ J G(q)`` [N]: f64[2] (exact on the equilibrium set)."""
+    J = actuation_jacobian(p, q)
+    return jnp.linalg.solve(J @ J.T, J @ generalized_force(p, q))
+
+
 def generalized_force(p: Params, q: Array) -> Array:
     """``G(q) = ∇V(q)`` [N, N, N m]: f64[3]."""
     return jax.grad(potential, argnums=1)(p, q)

@@ -33,6 +33,10 @@ from .model import Array, Params
 TimeFn = Callable[[Array], Array]
 
 
+class PlanningError(ValueError):
+    """A planning request that cannot be met (reported as a user error)."""
+
+
 # --------------------------------------------------------------------------
 # Time profiles
 # --------------------------------------------------------------------------
@@ -131,11 +135,13 @@ class QyFit(NamedTuple):
 
 
 def chebyshev_eval(coeffs: Array, x: Array) -> Array:
-    """Clenshaw evaluation of ``Σ c_k T_k(x)`` (differentiable)."""
-    b1 = jnp.zeros_like(x)
-    b2 = jnp.zeros_like(x)
-    for c in coeffs[:0:-1]:
-        b1, b2 = 2.0 * x * b1 - b2 + c, b1
+    """Clenshaw evaluation of ``Σ c_k T_k(x)`` (differentiable; a rolled loop, so long series compile fast)."""
+    def body(carry, c):
+        b1, b2 = carry
+        return (2.0 * x * b1 - b2 + c, b1), None
+
+    zero = jnp.zeros_like(x)
+    (b1, b2), _ = jax.lax.scan(body, (zero, zero), coeffs[:0:-1])
     return x * b1 - b2 + coeffs[0]
 
 
@@ -238,32 +244,55 @@ def zero_dynamics_residual(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
     return annihilator(p, q) @ f
 
 
-def _qxdd(p: Params, qx: Array, qxd: Array, qy3, al3) -> Array:
-    """Eq. (6) solved for q̈x given qy and α with their derivatives."""
-    q = jnp.stack([qx, qy3[0], al3[0]])
-    qd = jnp.stack([qxd, qy3[1], al3[1]])
+def _slave_acceleration(p: Params, slave: int, q: Array, qd: Array, qdd_planned: Array) -> Array:
+    """Eq. (6) solved for the slave coordinate's acceleration.
+
+    ``q̈_s = −(J0ᵀ(M q̈ + D q̇ + G) without the slave term) / (J0_s M_ss)``;
+    ``qdd_planned`` holds the planned accelerations (its slave entry is ignored).
+    """
     j0 = annihilator(p, q)
-    rest = j0 @ (model.damping_matrix(p, q) @ qd + model.generalized_force(p, q))
-    return -(j0[1] * p.m * qy3[2] + j0[2] * p.Jp * al3[2] + rest) / (j0[0] * p.m)
+    mdiag = jnp.array([p.m, p.m, p.Jp])
+    acc = qdd_planned.at[slave].set(0.0)
+    rest = j0 @ (mdiag * acc + model.damping_matrix(p, q) @ qd + model.generalized_force(p, q))
+    return -rest / (j0[slave] * mdiag[slave])
 
 
-def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float, dt: float,
-         qxd0: float = 0.0) -> Plan:
-    """Steps 3–4 of Algorithm 2: integrate eq. (6) for qx and compute u along the plan.
+SLAVE_NAMES = ("qx", "qy", "alpha")
+
+
+def plan_zero_dynamics(p: Params, planned: tuple[TimeFn | None, TimeFn | None, TimeFn | None], x0: float,
+                       duration: float, dt: float, xd0: float = 0.0) -> Plan:
+    """Steps 3–4 of Algorithm 2 for any choice of planned coordinates.
+
+    Two of ``q = (qx, qy, α)`` are planned as jnp functions of t; the third
+    (the entry that is None) follows from eq. (6),
+    ``J0ᵀ(M q̈ + D q̇ + G) = 0``, integrated by RK4 in ``lax.scan``. Then the
+    open-loop input and the actuated reference are computed on the samples.
 
     Args:
         p: model parameters.
-        alpha_fn, qy_fn: planned α(t) [rad] and qy(t) [m] (jnp functions of t).
-        qx0: qx at t = 0 [m] (q_start's).
-        qxd0: q̇x at t = 0 [m/s] (0 for a start at rest).
+        planned: ``(qx_fn, qy_fn, alpha_fn)`` with exactly one None.
+        x0, xd0: the slave coordinate and its rate at t = 0.
         duration: T [s]; the plan has ``round(T/dt) + 1`` samples.
         dt: RK4 step [s].
     """
+    slaves = [i for i, f in enumerate(planned) if f is None]
+    if len(slaves) != 1:
+        raise ValueError("exactly one coordinate must be left to the zero dynamics")
+    slave = slaves[0]
+    fns = [f for f in planned if f is not None]
     n = int(round(duration / dt))
     ts = jnp.arange(n + 1) * dt
 
+    def assemble(x, t):
+        d = [jnp.stack(derivatives(f, t)) for f in fns]
+        d.insert(slave, jnp.stack([x[0], x[1], 0.0 * x[0]]))
+        d = jnp.stack(d)  # rows: coordinate; columns: value, rate, acceleration
+        return d[:, 0], d[:, 1], d[:, 2]
+
     def rhs(x, t):
-        return jnp.stack([x[1], _qxdd(p, x[0], x[1], derivatives(qy_fn, t), derivatives(alpha_fn, t))])
+        q, qd, qdd = assemble(x, t)
+        return jnp.stack([x[1], _slave_acceleration(p, slave, q, qd, qdd)])
 
     def step(x, t):
         k1 = rhs(x, t)
@@ -272,16 +301,25 @@ def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float
         k4 = rhs(x + dt * k3, t + dt)
         return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), x
 
-    x0 = jnp.array([qx0, qxd0])
-    xN, xs = jax.lax.scan(step, x0, ts[:-1])
+    xN, xs = jax.lax.scan(step, jnp.array([x0, xd0], dtype=float), ts[:-1])
     xs = jnp.concatenate([xs, xN[None]])
-    qy3 = jax.vmap(lambda t: jnp.stack(derivatives(qy_fn, t)))(ts)
-    al3 = jax.vmap(lambda t: jnp.stack(derivatives(alpha_fn, t)))(ts)
-    qxdd = jax.vmap(lambda x, a, b: _qxdd(p, x[0], x[1], a, b))(xs, qy3, al3)
-    q = jnp.stack([xs[:, 0], qy3[:, 0], al3[:, 0]], axis=-1)
-    qd = jnp.stack([xs[:, 1], qy3[:, 1], al3[:, 1]], axis=-1)
-    qdd = jnp.stack([qxdd, qy3[:, 2], al3[:, 2]], axis=-1)
 
+    def sample(x, t):
+        q, qd, qdd = assemble(x, t)
+        return q, qd, qdd.at[slave].set(_slave_acceleration(p, slave, q, qd, qdd))
+
+    q, qd, qdd = jax.vmap(sample)(xs, ts)
+    return _plan_from_samples(p, ts, q, qd, qdd)
+
+
+def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float, dt: float,
+         qxd0: float = 0.0) -> Plan:
+    """The paper's steps 3–4: α and qy planned, eq. (6) integrated for qx from ``(qx0, qxd0)``."""
+    return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0)
+
+
+def _plan_from_samples(p: Params, ts: Array, q: Array, qd: Array, qdd: Array) -> Plan:
+    """Step 4 of Algorithm 2 on sampled ``q, q̇, q̈``: the open-loop input, z and the actuated reference."""
     def at(qq, qqd, qqdd):
         J = model.actuation_jacobian(p, qq)
         _, dJ = jax.jvp(lambda x: model.actuation_jacobian(p, x), (qq,), (qqd,))
@@ -327,6 +365,213 @@ def feasibility(p: Params, pl: Plan) -> Feasibility:
 
 
 # --------------------------------------------------------------------------
+# The band parametrization (beyond the paper)
+# --------------------------------------------------------------------------
+#
+# The paper's choice of slave coordinate is the right one on this robot: with
+# qy and α planned, the zero dynamics (6) for qx are a stable oscillator on
+# both sides (λ = ∂F/∂qx / (J0x m) ≈ −5e3 1/s², ≈ 11 Hz), while a qy slave is
+# unstable (λ ≈ +2e4 1/s²) and an α slave turns unstable towards |α| ≈ 15°.
+# What breaks the paper's planner is its qy: a least-squares P10(α) over the
+# equilibria misses the statics by tens of µm, and every 10–40 µm costs the
+# whole input range. Here qy(t) and α(t) instead come from the band's
+# centreline, solved exactly from the statics at each station x (= qx):
+# the equilibrium on the slice qx = x whose static input is nearest the
+# middle of U. It is interpolated by Chebyshev polynomials in x to ≈ 1e-11 m,
+# pinned smoothly onto q_start and q_end, and walked by a planned station
+# x(t); qx itself still follows from eq. (6), so the plan is dynamically
+# exact. The station is monotone along the band (α is not: design.md §3).
+
+def unactuated_balance(p: Params, q: Array) -> Array:
+    """``F(q) = J0ᵀ(G_b + G_g)`` — zero exactly on the equilibrium set (J0·G_DEA ≡ 0)."""
+    return annihilator(p, q) @ model.passive_force(p, q)
+
+
+def _centre_point(p: Params, qx: Array, guess: Array, iterations: int = 30) -> tuple[Array, Array]:
+    """The band's centre on the slice ``qx = const``.
+
+    The equilibrium on the slice whose static input is nearest the middle of
+    U, ``min |u(q) − û/2|²`` s.t. ``F(q) = 0``, by Gauss–Newton–KKT steps in
+    ``v = (qy, Lb·α)`` from a nearby equilibrium ``guess = (qy, α)``.
+
+    Returns:
+        ``(q, residual)``: the point f64[3] and a residual that is ≤ 1 when it
+        lies within ``CENTRE_TOL`` of the surface and is stationary to 1e-6
+        (objective per µm).
+    """
+    def q_of(v):
+        return jnp.stack([qx, v[0], v[1] / p.Lb])
+
+    def r(v):  # input offset from the middle of U, in units of û
+        return (model.static_input(p, q_of(v)) - 0.5 * p.u_max) / p.u_max
+
+    def c(v):
+        return unactuated_balance(p, q_of(v))
+
+    def kkt(v, lam):
+        jr, gc = jax.jacfwd(r)(v), jax.grad(c)(v)
+        return 2.0 * jr.T @ r(v) + lam * gc, c(v), jr, gc
+
+    def step(state, _):
+        v, lam = state
+        grad_l, cv, jr, gc = kkt(v, lam)
+        h = 2.0 * jr.T @ jr + lam * jax.hessian(c)(v)
+        a = jnp.block([[h, gc[:, None]], [gc[None, :], jnp.zeros((1, 1))]])
+        d = jnp.linalg.solve(a, -jnp.concatenate([grad_l, cv[None]]))
+        return (v + d[:2], lam + d[2]), None
+
+    v0 = jnp.stack([guess[0], guess[1] * p.Lb])
+    _, _, jr0, gc0 = kkt(v0, 0.0)
+    lam0 = -(2.0 * jr0.T @ r(v0)) @ gc0 / (gc0 @ gc0)
+    (v, lam), _ = jax.lax.scan(step, (v0, lam0), None, iterations)
+    grad_l, cv, _, gc = kkt(v, lam)
+    # Distance to the equilibrium surface [m], and stationarity in units of
+    # the objective per micrometre of slice motion (both should be ≪ 1).
+    res = jnp.maximum(jnp.abs(cv) / jnp.linalg.norm(gc) / CENTRE_TOL, jnp.abs(grad_l).max() * 1e-6 / STATIONARITY_TOL)
+    return q_of(v), res
+
+
+_centre_points = jax.jit(jax.vmap(_centre_point, in_axes=(None, 0, 0)))
+
+
+class Band(NamedTuple):
+    """Chebyshev interpolant of the band's centreline over a station (qx) interval.
+
+    Attributes:
+        lo, hi: the station (qx) interval [m].
+        centre: coefficients of ``(qx, qy, α)(x)``, f64[3, K] ([m, m, rad]).
+        interp_error: largest difference between the interpolant and an exact
+            centre point, at the midpoints between nodes [m, with α as Lb·α].
+        margin: smallest static input margin ``min(u, û − u)`` along the
+            centreline at those midpoints [N].
+    """
+
+    lo: Array
+    hi: Array
+    centre: Array
+    interp_error: Array
+    margin: Array
+
+
+CENTRE_TOL = 1e-12
+"""Largest distance [m] of a centreline point from the equilibrium surface."""
+
+STATIONARITY_TOL = 1e-6
+"""Largest change of the centring objective per µm of motion along the slice at a centreline point."""
+
+
+def _x_of(band: Band, x: Array) -> Array:
+    return (2.0 * x - (band.hi + band.lo)) / (band.hi - band.lo)
+
+
+def band_centre(band: Band, x: Array) -> Array:
+    """Centreline point at station x [m], f64[3]."""
+    return jax.vmap(chebyshev_eval, in_axes=(0, None))(band.centre, _x_of(band, x))
+
+
+def fit_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, lo: float, hi: float, nodes: int = 48) -> Band:
+    """The centreline of the feasible band between stations ``lo < hi`` (qx, [m]).
+
+    Args:
+        p: model parameters.
+        ws_q, ws_u: the workspace's feasible equilibria and inputs (starting
+            guesses only: each centre point is solved exactly).
+        lo, hi: the qx interval.
+        nodes: Chebyshev nodes (the interpolant's degree + 1).
+
+    Raises:
+        PlanningError: when a centre point does not converge.
+    """
+    if not hi > lo:
+        raise PlanningError(f"band interval {lo!r} .. {hi!r} is empty")
+    margin = np.minimum(ws_u, p.u_max - ws_u).min(axis=1)
+    # Starting guesses: per qx bin the workspace equilibrium of largest margin.
+    edges = np.linspace(ws_q[:, 0].min(), ws_q[:, 0].max(), 61)
+    best = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        s = (ws_q[:, 0] >= a) & (ws_q[:, 0] <= b)
+        if s.any():
+            best.append(ws_q[np.nonzero(s)[0][np.argmax(margin[s])]])
+    best = np.array(best)
+    k = np.arange(nodes)
+    xn = np.cos(np.pi * (k + 0.5) / nodes)  # Chebyshev points of the first kind
+    xm = np.cos(np.pi * (np.arange(nodes - 1) + 1.0) / nodes)  # midpoints, for the check
+    stations = 0.5 * (hi + lo) + 0.5 * (hi - lo) * np.concatenate([xn, xm])
+    guess = np.stack([np.interp(stations, best[:, 0], best[:, 1]),
+                      np.interp(stations, best[:, 0], best[:, 2])], axis=1)
+    q, res = _centre_points(p, jnp.asarray(stations), jnp.asarray(guess))
+    q, res = np.asarray(q), np.asarray(res)
+    bad = ~(res <= 1.0)
+    if bad.any():
+        x = stations[np.argmax(np.where(np.isfinite(res), res, np.inf))]
+        raise PlanningError(f"the band centreline did not converge at qx = {x * 1e3:.3f} mm "
+                            f"({int(bad.sum())} of {len(res)} points); the workspace may not cover this range")
+    cc = np.polynomial.chebyshev.chebfit(xn, q[:nodes], nodes - 1).T
+    band = Band(jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(cc), jnp.asarray(0.0), jnp.asarray(0.0))
+    qm = np.asarray(jax.vmap(lambda x: band_centre(band, x))(jnp.asarray(stations[nodes:])))
+    scale = np.array([1.0, 1.0, p.Lb])
+    err = float(np.abs((qm - q[nodes:]) * scale).max())
+    um = np.asarray(jax.vmap(lambda qq: model.static_input(p, qq))(jnp.asarray(q[nodes:])))
+    return band._replace(interp_error=jnp.asarray(err),
+                         margin=jnp.asarray(float(np.minimum(um, p.u_max - um).min())))
+
+
+class Pins(NamedTuple):
+    """Smooth corrections that make the base path pass exactly through given equilibria.
+
+    ``Δ(x) = Σ_k a_k exp(−((x − x_k)/w)²)``, with the 3-vectors a_k solved so
+    that ``centre(x_k) + Δ(x_k) = q_k``.
+
+    Attributes:
+        stations: x_k [m], f64[P].
+        weights: a_k, f64[P, 3].
+        width: w [m].
+    """
+
+    stations: Array
+    weights: Array
+    width: Array
+
+
+def pin_band(band: Band, points: np.ndarray, width: float) -> Pins:
+    """Pins through the equilibria ``points`` (f64[P, 3]; their qx are the stations)."""
+    x = np.asarray(points)[:, 0]
+    phi = np.exp(-(((x[:, None] - x[None, :]) / width) ** 2))
+    delta = np.asarray(points) - np.asarray(jax.vmap(lambda s: band_centre(band, s))(jnp.asarray(x)))
+    return Pins(jnp.asarray(x), jnp.asarray(np.linalg.solve(phi, delta)), jnp.asarray(width))
+
+
+def _pinned(band: Band, pins: Pins, x: Array) -> Array:
+    phi = jnp.exp(-(((x - pins.stations) / pins.width) ** 2))
+    return band_centre(band, x) + phi @ pins.weights
+
+
+def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: TimeFn, qx0: float,
+              duration: float, dt: float, qxd0: float = 0.0) -> Plan:
+    """The band parametrization: qy and α planned along the pinned centreline, qx from eq. (6).
+
+    ``(qy, α)(t) = (centre + Δ)(x(t)) + (hump(t), 0)``, with the station x(t)
+    planned and the paper's hump on qy; qx is integrated from
+    ``(qx0, qxd0)`` exactly as in the paper's planner.
+
+    Args:
+        p: model parameters.
+        band, pins: from ``fit_band`` and ``pin_band``.
+        station_fn: the station x(t) [m] (a quintic or sinusoid in qx).
+        qy_hump: correction added to qy [m] (``hump_fn``).
+        qx0, qxd0: qx [m] and q̇x [m/s] at t = 0.
+        duration, dt: T and the RK4 step [s].
+    """
+    def qy_fn(t):
+        return _pinned(band, pins, station_fn(t))[1] + qy_hump(t)
+
+    def alpha_fn(t):
+        return _pinned(band, pins, station_fn(t))[2]
+
+    return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0)
+
+
+# --------------------------------------------------------------------------
 # The paper's planner with its random retry
 # --------------------------------------------------------------------------
 
@@ -338,39 +583,68 @@ class RetryResult(NamedTuple):
     wall_time_s: float
 
 
-def random_retry(p: Params, alpha_fn: TimeFn, fit: QyFit, qx0: float, duration: float, dt: float,
-                 max_iter: int = 200, seed: int = 0, max_height: float = 1e-4, qxd0: float = 0.0) -> RetryResult:
+NO_HUMP = Hump(jnp.array(0.0), jnp.array(0.5), jnp.array(0.2))
+"""Iteration 0 of the retry loop: the plan without a correction."""
+
+
+def random_humps(seed: int, max_height: float = 1e-4):
+    """The retry loop's seeded hump draws: height uniform in ``±max_height`` [m],
+    peak in (0.1, 0.9) and width in (0.05, 0.3) of the duration."""
+    rng = np.random.default_rng(seed)
+    while True:
+        yield Hump(jnp.array(rng.uniform(-max_height, max_height)), jnp.array(rng.uniform(0.1, 0.9)),
+                   jnp.array(rng.uniform(0.05, 0.3)))
+
+
+def random_retry(p: Params, make_plan: Callable[[Hump], Plan], max_iter: int = 200, seed: int = 0,
+                 max_height: float = 1e-4) -> RetryResult:
     """Algorithm 2's main loop: random humps until ``u(t) ∈ U`` or ``max_iter``.
 
-    Iteration 0 is the plan without a hump. Each further iteration draws a
-    hump with height uniform in ``±max_height`` [m], peak in (0.1, 0.9) and
-    width in (0.05, 0.3) of the duration (seeded, reproducible).
+    Iteration 0 is the plan without a hump (``NO_HUMP``); each further one
+    draws from ``random_humps(seed, max_height)``.
+
+    Args:
+        p: model parameters.
+        make_plan: the planner as a function of the hump (either parametrization).
+        max_iter: largest number of random humps.
+        seed: seed of the draws (reproducible).
+        max_height: largest hump height [m].
 
     Returns:
         The first feasible plan, or the one with the largest input margin
         when none was feasible, with its hump, iterations and wall time.
     """
-    @jax.jit
-    def attempt(h: Hump):
-        hf = hump_fn(h, duration)
-        pl = plan(p, alpha_fn, lambda t: qy_of_alpha(fit, alpha_fn(t)) + hf(t), qx0, duration, dt, qxd0)
-        return pl, feasibility(p, pl)
-
-    rng = np.random.default_rng(seed)
+    attempt = jax.jit(lambda h: (lambda pl: (pl, feasibility(p, pl)))(make_plan(h)))
+    draws = random_humps(seed, max_height)
     t0 = time.perf_counter()
     best = None
     for it in range(max_iter + 1):
-        if it == 0:
-            h = Hump(jnp.array(0.0), jnp.array(0.5), jnp.array(0.2))
-        else:
-            h = Hump(jnp.array(rng.uniform(-max_height, max_height)), jnp.array(rng.uniform(0.1, 0.9)),
-                     jnp.array(rng.uniform(0.05, 0.3)))
+        h = NO_HUMP if it == 0 else next(draws)
         pl, rep = attempt(h)
         if best is None or float(rep.margin) > float(best[1].margin):
             best = (pl, rep, h)
         if bool(rep.feasible):
             break
     return RetryResult(best[0], best[1], best[2], it, time.perf_counter() - t0)
+
+
+def paper_planner(p: Params, alpha_fn: TimeFn, fit: QyFit, qx0: float, duration: float, dt: float,
+                  qxd0: float = 0.0) -> Callable[[Hump], Plan]:
+    """The paper's plan as a function of the hump: ``qy = P10(α) + hump``, qx from eq. (6)."""
+    def make(h: Hump) -> Plan:
+        hf = hump_fn(h, duration)
+        return plan(p, alpha_fn, lambda t: qy_of_alpha(fit, alpha_fn(t)) + hf(t), qx0, duration, dt, qxd0)
+
+    return make
+
+
+def band_planner(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qx0: float, duration: float,
+                 dt: float, qxd0: float = 0.0) -> Callable[[Hump], Plan]:
+    """The band plan as a function of the hump on qy (``plan_band``)."""
+    def make(h: Hump) -> Plan:
+        return plan_band(p, band, pins, station_fn, hump_fn(h, duration), qx0, duration, dt, qxd0)
+
+    return make
 
 
 # --------------------------------------------------------------------------
@@ -381,18 +655,20 @@ ALPHA_TOL_DEG = 0.5
 """Largest allowed gap [deg] between a requested angle and the workspace's nearest equilibrium."""
 
 
-class PlanningError(ValueError):
-    """A planning request that cannot be met (reported as a user error)."""
-
-
 def nearest_equilibrium(ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float,
-                        tol_deg: float = ALPHA_TOL_DEG) -> np.ndarray:
+                        tol_deg: float = ALPHA_TOL_DEG, near_qx: float | None = None) -> np.ndarray:
     """The workspace equilibrium nearest in α (stable ones preferred), f64[3].
+
+    With ``near_qx`` [m]: of the equilibria within ``tol_deg`` of α, the one
+    nearest to that qx (α = 0, say, is reached at three places on the band).
 
     Raises:
         PlanningError: when no equilibrium lies within ``tol_deg`` of α.
     """
     gap = np.abs(ws_q[:, 2] - alpha)
+    if near_qx is not None and (gap <= np.radians(tol_deg)).any():
+        idx = np.nonzero(gap <= np.radians(tol_deg))[0]
+        return ws_q[idx[np.argmin(np.abs(ws_q[idx, 0] - near_qx))]]
     for mask in (ws_stable.astype(bool), np.ones(len(ws_q), bool)):
         if mask.any() and gap[mask].min() <= np.radians(tol_deg):
             k = np.nonzero(mask)[0][np.argmin(gap[mask])]
@@ -402,67 +678,133 @@ def nearest_equilibrium(ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float,
                         f"workspace (its equilibria span {lo:.2f} .. {hi:.2f} deg)")
 
 
+PARAMETRIZATIONS = ("band", "paper")
+"""``band``: qy and α along the band's exact centreline, walked by a station in
+qx (``plan_band``); ``paper``: α planned, qy = P10(α) fitted over one path
+through A (``fit_qy``). Both add the hump to qy and take qx from eq. (6)."""
+
+
 class TaskResult(NamedTuple):
-    """A planned, tracked trajectory and its reports."""
+    """A planned, tracked trajectory and its reports.
+
+    Attributes:
+        plan, report: the plan and its input-bound report.
+        hump, iterations, wall_time_s: the retry loop's result.
+        parametrization: ``"band"`` or ``"paper"``.
+        path: the fitted path: a ``Band`` or a ``QyFit``.
+        closed_loop: the PFL rollout (``simulate.Rollout``).
+        tracking_max, tracking_rms: max and RMS of ``|q − q_planned|`` over
+            all samples and coordinates [m and rad mixed].
+        closed_loop_u_ok: the saturated closed-loop input stayed in U.
+    """
 
     plan: Plan
     report: Feasibility
     hump: Hump
     iterations: int
     wall_time_s: float
-    fit: QyFit
+    parametrization: str
+    path: object
     closed_loop: object
     tracking_max: float
     tracking_rms: float
     closed_loop_u_ok: bool
 
 
-def run_task(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, profile: str, a: float, b: float,
-             duration: float, center: float = 0.0, dt: float = 1e-4, max_iter: int = 200,
-             seed: int = 0) -> TaskResult:
-    """Plan (paper parametrization, random retry) and track one task.
+PIN_WIDTH = 1.5e-3
+"""Largest width [m] of the pins that blend q_start and q_end into the centreline."""
+
+
+def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+                 b: float, duration: float, center: float = 0.0, dt: float = 1e-4,
+                 parametrization: str = "band") -> tuple[Callable[[Hump], Plan], object]:
+    """The planner of one task as a function of the hump, and its fitted path.
 
     Args:
         p: model parameters.
-        ws_q, ws_stable: the workspace equilibria and their stability flags.
+        ws_q, ws_u, ws_stable: the workspace's equilibria, inputs and stability flags.
         profile: ``"quintic"`` (a, b = α_start, α_end [rad]) or ``"sine"``
             (a, b = amplitude [rad], frequency [Hz]; ``center`` [rad]).
         duration: T [s].
-        dt: step [s] of the plan and of the closed loop.
-        max_iter: random-retry iterations.
-        seed: random-retry seed.
-    """
-    from . import simulate
+        dt: step [s].
+        parametrization: one of ``PARAMETRIZATIONS``.
 
+    Raises:
+        PlanningError: for a bad duration, profile or parametrization, or
+            angles with no equilibrium nearby.
+    """
     if not duration > 0:
         raise PlanningError(f"duration={duration!r} must be > 0 s")
+    if parametrization not in PARAMETRIZATIONS:
+        raise PlanningError(f"unknown parametrization {parametrization!r}; allowed: {', '.join(PARAMETRIZATIONS)}")
     if profile == "quintic":
         q_start = nearest_equilibrium(ws_q, ws_stable, a)
         q_end = nearest_equilibrium(ws_q, ws_stable, b)
-        alpha_fn = quintic(q_start[2], q_end[2], duration)
         lo_q, hi_q = q_start, q_end
     elif profile == "sine":
+        if not b > 0:
+            raise PlanningError(f"sine frequency {b!r} must be > 0 Hz")
         q_start = nearest_equilibrium(ws_q, ws_stable, center)
         lo_q = nearest_equilibrium(ws_q, ws_stable, center - abs(a))
         hi_q = nearest_equilibrium(ws_q, ws_stable, center + abs(a))
-        alpha_fn = sinusoid(a, b, q_start[2])
     else:
         raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
-    path = path_through_set(ws_q, lo_q, hi_q)
-    fit = fit_qy(path, lo_q, hi_q)
-    # A sinusoid starts moving: start q̇x on the equilibrium set's slope dqx/dα
-    # (local least-squares line through the path near α(0)) times α̇(0).
-    _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))
-    near = path[np.argsort(np.abs(path[:, 2] - q_start[2]))[:7]]
-    slope = np.polyfit(near[:, 2], near[:, 0], 1)[0] if len(near) >= 2 else 0.0
-    res = random_retry(p, alpha_fn, fit, float(q_start[0]), duration, dt, max_iter=max_iter, seed=seed,
-                       qxd0=float(slope * alpha_d0))
-    pl = res.plan
+
+    if parametrization == "paper":
+        alpha_fn = quintic(q_start[2], q_end[2], duration) if profile == "quintic" else sinusoid(a, b, q_start[2])
+        path = path_through_set(ws_q, lo_q, hi_q)
+        fit = fit_qy(path, lo_q, hi_q)
+        # A sinusoid starts moving: start q̇x on the equilibrium set's slope
+        # dqx/dα (local least-squares line through the path near α(0)) times α̇(0).
+        _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))
+        near = path[np.argsort(np.abs(path[:, 2] - q_start[2]))[:7]]
+        slope = np.polyfit(near[:, 2], near[:, 0], 1)[0] if len(near) >= 2 else 0.0
+        return paper_planner(p, alpha_fn, fit, float(q_start[0]), duration, dt, float(slope * alpha_d0)), fit
+
+    if profile == "quintic":
+        station_fn = quintic(q_start[0], q_end[0], duration)
+        lo, hi = sorted((float(q_start[0]), float(q_end[0])))
+        pinned = np.stack([q_start, q_end])
+    else:
+        # The station swings between the qx of the extreme equilibria, from the
+        # centre equilibrium nearest their midpoint, in the direction that makes
+        # α start towards center + a.
+        q_start = nearest_equilibrium(ws_q, ws_stable, center, near_qx=0.5 * (lo_q[0] + hi_q[0]))
+        amp_x = np.sign(a) * 0.5 * (hi_q[0] - lo_q[0])
+        station_fn = sinusoid(amp_x, b, float(q_start[0]))
+        lo, hi = float(q_start[0]) - abs(amp_x), float(q_start[0]) + abs(amp_x)
+        pinned = q_start[None]
+    if hi - lo < 1e-6:
+        raise PlanningError(f"the requested move spans only {(hi - lo) * 1e6:.2f} um of qx; the band "
+                            "parametrization walks qx and cannot plan it (use the paper parametrization)")
+    band = fit_band(p, ws_q, ws_u, lo, hi)
+    pins = pin_band(band, pinned, width=min(PIN_WIDTH, (hi - lo) / 4))
+    _, xd0, _ = derivatives(station_fn, jnp.array(0.0))
+    return band_planner(p, band, pins, station_fn, float(q_start[0]), duration, dt, float(xd0)), band
+
+
+def track(p: Params, pl: Plan, dt: float):
+    """PFL closed loop (saturation on) from the plan's start; returns (rollout, max err, RMS err, u in U)."""
+    from . import simulate
+
     cl = simulate.closed_loop(p, control.Gains(), pl.q[0], pl.qd[0], pl.ref, dt)
     err = np.abs(np.asarray(cl.q - pl.q))
     finite = bool(np.isfinite(err).all())
     u = np.asarray(cl.u)
-    return TaskResult(pl, res.report, res.hump, res.iterations, res.wall_time_s, fit, cl,
-                      float(err.max()) if finite else float("inf"),
-                      float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
-                      bool(finite and (u >= 0).all() and (u <= p.u_max).all()))
+    return (cl, float(err.max()) if finite else float("inf"),
+            float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
+            bool(finite and (u >= 0).all() and (u <= p.u_max).all()))
+
+
+def run_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+             b: float, duration: float, center: float = 0.0, dt: float = 1e-4, max_iter: int = 200,
+             seed: int = 0, parametrization: str = "band") -> TaskResult:
+    """Plan one task with the random hump retry, then track it with PFL.
+
+    Arguments as ``task_planner``, plus ``max_iter`` and ``seed`` of ``random_retry``.
+    """
+    make_plan, path = task_planner(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, dt, parametrization)
+    res = random_retry(p, make_plan, max_iter=max_iter, seed=seed)
+    cl, emax, erms, u_ok = track(p, res.plan, dt)
+    return TaskResult(res.plan, res.report, res.hump, res.iterations, res.wall_time_s, parametrization, path,
+                      cl, emax, erms, u_ok)

@@ -29,15 +29,18 @@ def main():
     ws = io.read_workspace(out / "workspace.h5")
 
     # Start and end: stable equilibria on the qx > 0 side.
-    side = ws["q"][ws["stable"] & (ws["q"][:, 0] > 0)]
-    q_start = planning.nearest_equilibrium(side, np.ones(len(side), bool), np.radians(-24.0))
-    q_end = planning.nearest_equilibrium(side, np.ones(len(side), bool), np.radians(-12.0))
+    q_start = planning.nearest_equilibrium(ws["q"], ws["stable"], np.radians(-24.0))
+    q_end = planning.nearest_equilibrium(ws["q"], ws["stable"], np.radians(-12.0))
 
-    # Algorithm 2, step by step: alpha(t), qy = P10(alpha), qx from the zero dynamics.
+    # Algorithm 2, band parametrization, step by step: the band's exact
+    # centreline between the two stations (qx), pinned onto both ends; qy and
+    # alpha walk along it with a quintic station x(t); qx from the zero dynamics.
     T, dt = 1.5, simulate.DEFAULT_DT
-    fit = planning.fit_qy(planning.path_through_set(side, q_start, q_end), q_start, q_end)
-    alpha = planning.quintic(q_start[2], q_end[2], T)
-    plan = planning.plan(p, alpha, lambda t: planning.qy_of_alpha(fit, alpha(t)), q_start[0], T, dt)
+    lo, hi = sorted((q_start[0], q_end[0]))
+    band = planning.fit_band(p, ws["q"], ws["u"], lo, hi)
+    pins = planning.pin_band(band, np.stack([q_start, q_end]), width=min(planning.PIN_WIDTH, (hi - lo) / 4))
+    station = planning.quintic(q_start[0], q_end[0], T)
+    plan = planning.plan_band(p, band, pins, station, lambda t: 0.0 * t, q_start[0], T, dt)
     report = planning.feasibility(p, plan)
     print(f"feasible: {bool(report.feasible)}, u in [{float(report.u_min):.4f}, {float(report.u_max):.4f}] N "
           f"(u_max = {float(p.u_max):.4f} N)")
@@ -47,9 +50,10 @@ def main():
     err = np.abs(np.asarray(cl.q - plan.q)).max()
     print(f"max closed-loop task-space error: {err:.2e}")
 
-    # The same in one call (with the paper's random retry), and a figure.
-    r = planning.run_task(p, side, np.ones(len(side), bool), "quintic", q_start[2], q_end[2], T)
-    plots.plot_trajectory(r, p, out / "example_plan.png", title="quintic -24 -> -12 deg, 1.5 s")
+    # The same in one call (with the paper's random retry), and a figure;
+    # parametrization="paper" gives the paper's qy = P10(alpha) instead.
+    r = planning.run_task(p, ws["q"], ws["u"], ws["stable"], "quintic", q_start[2], q_end[2], T)
+    plots.plot_trajectory(r, p, out / "example_plan.png", title="quintic -24 -> -12 deg, 1.5 s (band)")
     print(f"wrote {out / 'example_plan.png'}")
 
 
