@@ -261,7 +261,7 @@ SLAVE_NAMES = ("qx", "qy", "alpha")
 
 
 def plan_zero_dynamics(p: Params, planned: tuple[TimeFn | None, TimeFn | None, TimeFn | None], x0: float,
-                       duration: float, dt: float, xd0: float = 0.0) -> Plan:
+                       duration: float, dt: float, xd0: float = 0.0, steps: int | None = None) -> Plan:
     """Steps 3–4 of Algorithm 2 for any choice of planned coordinates.
 
     Two of ``q = (qx, qy, α)`` are planned as jnp functions of t; the third
@@ -275,13 +275,18 @@ def plan_zero_dynamics(p: Params, planned: tuple[TimeFn | None, TimeFn | None, T
         x0, xd0: the slave coordinate and its rate at t = 0.
         duration: T [s]; the plan has ``round(T/dt) + 1`` samples.
         dt: RK4 step [s].
+        steps: fix the number of steps instead (then ``dt = T/steps``, and
+            T may be traced: batches of tasks of different durations).
     """
     slaves = [i for i, f in enumerate(planned) if f is None]
     if len(slaves) != 1:
         raise ValueError("exactly one coordinate must be left to the zero dynamics")
     slave = slaves[0]
     fns = [f for f in planned if f is not None]
-    n = int(round(duration / dt))
+    if steps is None:
+        n = int(round(duration / dt))
+    else:
+        n, dt = steps, duration / steps
     ts = jnp.arange(n + 1) * dt
 
     def assemble(x, t):
@@ -301,7 +306,9 @@ def plan_zero_dynamics(p: Params, planned: tuple[TimeFn | None, TimeFn | None, T
         k4 = rhs(x + dt * k3, t + dt)
         return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), x
 
-    xN, xs = jax.lax.scan(step, jnp.array([x0, xd0], dtype=float), ts[:-1])
+    # checkpoint: reverse mode through the scan stores only the carry per step.
+    xN, xs = jax.lax.scan(jax.checkpoint(step), jnp.stack([jnp.asarray(x0, float), jnp.asarray(xd0, float)]),
+                          ts[:-1])
     xs = jnp.concatenate([xs, xN[None]])
 
     def sample(x, t):
@@ -547,7 +554,7 @@ def _pinned(band: Band, pins: Pins, x: Array) -> Array:
 
 
 def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: TimeFn, qx0: float,
-              duration: float, dt: float, qxd0: float = 0.0) -> Plan:
+              duration: float, dt: float, qxd0: float = 0.0, steps: int | None = None) -> Plan:
     """The band parametrization: qy and α planned along the pinned centreline, qx from eq. (6).
 
     ``(qy, α)(t) = (centre + Δ)(x(t)) + (hump(t), 0)``, with the station x(t)
@@ -561,6 +568,7 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
         qy_hump: correction added to qy [m] (``hump_fn``).
         qx0, qxd0: qx [m] and q̇x [m/s] at t = 0.
         duration, dt: T and the RK4 step [s].
+        steps: see ``plan_zero_dynamics``.
     """
     def qy_fn(t):
         return _pinned(band, pins, station_fn(t))[1] + qy_hump(t)
@@ -568,7 +576,7 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
     def alpha_fn(t):
         return _pinned(band, pins, station_fn(t))[2]
 
-    return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0)
+    return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0, steps)
 
 
 # --------------------------------------------------------------------------
@@ -634,15 +642,6 @@ def paper_planner(p: Params, alpha_fn: TimeFn, fit: QyFit, qx0: float, duration:
     def make(h: Hump) -> Plan:
         hf = hump_fn(h, duration)
         return plan(p, alpha_fn, lambda t: qy_of_alpha(fit, alpha_fn(t)) + hf(t), qx0, duration, dt, qxd0)
-
-    return make
-
-
-def band_planner(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qx0: float, duration: float,
-                 dt: float, qxd0: float = 0.0) -> Callable[[Hump], Plan]:
-    """The band plan as a function of the hump on qy (``plan_band``)."""
-    def make(h: Hump) -> Plan:
-        return plan_band(p, band, pins, station_fn, hump_fn(h, duration), qx0, duration, dt, qxd0)
 
     return make
 
@@ -737,6 +736,13 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
         raise PlanningError(f"duration={duration!r} must be > 0 s")
     if parametrization not in PARAMETRIZATIONS:
         raise PlanningError(f"unknown parametrization {parametrization!r}; allowed: {', '.join(PARAMETRIZATIONS)}")
+    if parametrization == "band":
+        spec = band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
+
+        def make(h: Hump) -> Plan:
+            return plan_spec(p, spec, hump_fn(h, duration), dt)
+
+        return make, spec.band
     if profile == "quintic":
         q_start = nearest_equilibrium(ws_q, ws_stable, a)
         q_end = nearest_equilibrium(ws_q, ws_stable, b)
@@ -750,37 +756,100 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
     else:
         raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
 
-    if parametrization == "paper":
-        alpha_fn = quintic(q_start[2], q_end[2], duration) if profile == "quintic" else sinusoid(a, b, q_start[2])
-        path = path_through_set(ws_q, lo_q, hi_q)
-        fit = fit_qy(path, lo_q, hi_q)
-        # A sinusoid starts moving: start q̇x on the equilibrium set's slope
-        # dqx/dα (local least-squares line through the path near α(0)) times α̇(0).
-        _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))
-        near = path[np.argsort(np.abs(path[:, 2] - q_start[2]))[:7]]
-        slope = np.polyfit(near[:, 2], near[:, 0], 1)[0] if len(near) >= 2 else 0.0
-        return paper_planner(p, alpha_fn, fit, float(q_start[0]), duration, dt, float(slope * alpha_d0)), fit
+    # The paper's parametrization.
+    alpha_fn = quintic(q_start[2], q_end[2], duration) if profile == "quintic" else sinusoid(a, b, q_start[2])
+    path = path_through_set(ws_q, lo_q, hi_q)
+    fit = fit_qy(path, lo_q, hi_q)
+    # A sinusoid starts moving: start q̇x on the equilibrium set's slope
+    # dqx/dα (local least-squares line through the path near α(0)) times α̇(0).
+    _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))
+    near = path[np.argsort(np.abs(path[:, 2] - q_start[2]))[:7]]
+    slope = np.polyfit(near[:, 2], near[:, 0], 1)[0] if len(near) >= 2 else 0.0
+    return paper_planner(p, alpha_fn, fit, float(q_start[0]), duration, dt, float(slope * alpha_d0)), fit
 
+
+
+class TaskSpec(NamedTuple):
+    """One band-parametrization task as arrays (a pytree, so tasks can be stacked and vmapped).
+
+    Attributes:
+        band, pins: the centreline and its pins (two pins; a sine's second
+            pin has zero weight).
+        kind: 0 for a quintic station, 1 for a sinusoid.
+        x0, x1: quintic: start and end stations [m]; sine: centre and amplitude [m].
+        freq: sine frequency [Hz] (unused for a quintic).
+        duration: T [s].
+        qx0, qxd0: initial qx [m] and q̇x [m/s] of the zero dynamics.
+        q_end: the equilibrium the plan must reach (quintic) or return near (sine), f64[3].
+    """
+
+    band: Band
+    pins: Pins
+    kind: Array
+    x0: Array
+    x1: Array
+    freq: Array
+    duration: Array
+    qx0: Array
+    qxd0: Array
+    q_end: Array
+
+
+def station(spec: TaskSpec, t: Array) -> Array:
+    """The planned station x(t) [m] of a task."""
+    s = jnp.clip(t / spec.duration, 0.0, 1.0)
+    quint = spec.x0 + (spec.x1 - spec.x0) * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+    sine = spec.x0 + spec.x1 * jnp.sin(2.0 * jnp.pi * spec.freq * t)
+    return jnp.where(spec.kind == 0, quint, sine)
+
+
+def plan_spec(p: Params, spec: TaskSpec, qy_correction: TimeFn, dt: float | None = None,
+              steps: int | None = None) -> Plan:
+    """``plan_band`` for a ``TaskSpec`` with a qy correction (a hump, or ``refine``'s basis)."""
+    return plan_band(p, spec.band, spec.pins, lambda t: station(spec, t), qy_correction, spec.qx0,
+                     spec.duration, dt, spec.qxd0, steps)
+
+
+def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+              b: float, duration: float, center: float = 0.0) -> TaskSpec:
+    """Describe one task in the band parametrization (arguments as ``task_planner``)."""
+    if not duration > 0:
+        raise PlanningError(f"duration={duration!r} must be > 0 s")
     if profile == "quintic":
-        station_fn = quintic(q_start[0], q_end[0], duration)
-        lo, hi = sorted((float(q_start[0]), float(q_end[0])))
+        q_start = nearest_equilibrium(ws_q, ws_stable, a)
+        q_end = nearest_equilibrium(ws_q, ws_stable, b)
+        kind, x0, x1, freq = 0, float(q_start[0]), float(q_end[0]), 0.0
+        lo, hi = sorted((x0, x1))
         pinned = np.stack([q_start, q_end])
-    else:
+    elif profile == "sine":
+        if not b > 0:
+            raise PlanningError(f"sine frequency {b!r} must be > 0 Hz")
+        lo_q = nearest_equilibrium(ws_q, ws_stable, center - abs(a))
+        hi_q = nearest_equilibrium(ws_q, ws_stable, center + abs(a))
         # The station swings between the qx of the extreme equilibria, from the
         # centre equilibrium nearest their midpoint, in the direction that makes
         # α start towards center + a.
         q_start = nearest_equilibrium(ws_q, ws_stable, center, near_qx=0.5 * (lo_q[0] + hi_q[0]))
-        amp_x = np.sign(a) * 0.5 * (hi_q[0] - lo_q[0])
-        station_fn = sinusoid(amp_x, b, float(q_start[0]))
-        lo, hi = float(q_start[0]) - abs(amp_x), float(q_start[0]) + abs(amp_x)
+        q_end = q_start
+        amp_x = float(np.sign(a) * 0.5 * (hi_q[0] - lo_q[0]))
+        kind, x0, x1, freq = 1, float(q_start[0]), amp_x, float(b)
+        lo, hi = x0 - abs(amp_x), x0 + abs(amp_x)
         pinned = q_start[None]
+    else:
+        raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
     if hi - lo < 1e-6:
         raise PlanningError(f"the requested move spans only {(hi - lo) * 1e6:.2f} um of qx; the band "
                             "parametrization walks qx and cannot plan it (use the paper parametrization)")
     band = fit_band(p, ws_q, ws_u, lo, hi)
     pins = pin_band(band, pinned, width=min(PIN_WIDTH, (hi - lo) / 4))
-    _, xd0, _ = derivatives(station_fn, jnp.array(0.0))
-    return band_planner(p, band, pins, station_fn, float(q_start[0]), duration, dt, float(xd0)), band
+    if len(pinned) == 1:  # pad to two pins: the second one far away, with zero weight
+        pins = Pins(jnp.concatenate([pins.stations, pins.stations + 1.0]),
+                    jnp.concatenate([pins.weights, jnp.zeros_like(pins.weights)]), pins.width)
+    f = lambda v: jnp.asarray(v, float)  # noqa: E731
+    spec = TaskSpec(band, pins, jnp.asarray(kind), f(x0), f(x1), f(freq), f(duration), f(q_start[0]), f(0.0),
+                    jnp.asarray(q_end))
+    _, xd0, _ = derivatives(lambda t: station(spec, t), jnp.array(0.0))
+    return spec._replace(qxd0=xd0)
 
 
 def track(p: Params, pl: Plan, dt: float):

@@ -145,6 +145,6 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
 
     ref = control.Reference(*ref)
     pairs = (tuple(a[:-1] for a in ref), tuple(a[1:] for a in ref))
-    xN, (xs, us) = jax.lax.scan(step, x0, pairs)
+    xN, (xs, us) = jax.lax.scan(jax.checkpoint(step), x0, pairs)  # checkpoint: cheap reverse mode
     uN = law(xN, control.Reference(*(a[-1] for a in ref)))
     return _pack(dt, jnp.concatenate([xs, xN[None]]), jnp.concatenate([us, uN[None]]))

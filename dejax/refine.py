@@ -1,0 +1,240 @@
+"""Gradient-based trajectory refinement (beyond the paper).
+
+The paper retries random humps until the open-loop input stays in U. Here the
+qy correction is tuned by gradient descent instead, through the whole chain:
+band plan → zero dynamics (RK4) → inverse dynamics → PFL closed-loop rollout
+(RK4), all differentiated by ``jax.grad`` (reverse mode, checkpointed scans).
+
+The correction is richer than the paper's single hump, and linear in its
+parameters, so the loss is smooth and has no singular directions:
+
+    δqy(t) = h · s³(1 − s)³ Σ_k θ_k T_k(2s − 1),  s = t/T,  h = 1e-3 m,
+
+which has zero position, velocity and acceleration at both ends for any θ
+(K = 4 spans exactly the paper's 9th-order hump). The loss, dimensionless:
+
+* ``w_plan``: squared violation of ``[δ, û − δ]`` by the planned input
+  (δ = ``margin``·û), averaged over the samples;
+* ``w_cl``: the same for the closed-loop law (unsaturated, so it has a
+  gradient; the rollout itself saturates);
+* ``w_track``: mean squared closed-loop task-space error (scales 1 mm, 10 mrad);
+* ``w_end``: for quintic moves, the plan's final-state error (the qx slave
+  must arrive at q_end, at rest);
+* ``w_reg``: ``|θ|²``.
+
+Refinement runs at a coarser step (``RefineConfig.dt``) and stops for each
+task as soon as its plan is feasible and tracked; the result is then
+re-planned and re-tracked at the full step and reported from that.
+Many tasks are refined in one vmapped, jitted call (``refine_batch``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import control, planning, simulate
+from ._progress import Progress
+from .model import Array, Params
+
+CORRECTION_SCALE = 1e-3
+"""Scale h of the qy correction [m]."""
+
+_Q_SCALE = jnp.array([1e-3, 1e-3, 1e-2])  # task-space error scales [m, m, rad]
+
+
+class RefineConfig(NamedTuple):
+    """Refinement settings (static: one compilation per distinct config).
+
+    Attributes:
+        optimizer: name of an optax optimizer taking a learning rate (``adam``).
+        learning_rate: its step size (θ is dimensionless).
+        max_iter: largest number of gradient steps.
+        basis: number K of correction basis functions.
+        dt: step [s] of the plan and rollout inside the loss.
+        margin: target distance δ from the input bounds, as a fraction of û.
+        track_tol: closed-loop max task-space error that counts as tracked [m, rad].
+        w_plan, w_cl, w_track, w_end, w_reg: loss weights.
+    """
+
+    optimizer: str = "adam"
+    learning_rate: float = 0.2
+    max_iter: int = 60
+    basis: int = 6
+    dt: float = 2.5e-4
+    margin: float = 0.02
+    track_tol: float = 1e-4
+    w_plan: float = 1e3
+    w_cl: float = 1e2
+    w_track: float = 1.0
+    w_end: float = 1.0
+    w_reg: float = 1e-6
+
+
+def correction(theta: Array, duration: Array) -> planning.TimeFn:
+    """The qy correction δqy(t) [m] for coefficients θ, f64[K]."""
+    def f(t):
+        s = jnp.clip(t / duration, 0.0, 1.0)
+        return CORRECTION_SCALE * s**3 * (1.0 - s) ** 3 * planning.chebyshev_eval(theta, 2.0 * s - 1.0)
+
+    return f
+
+
+def _violation(u: Array, lo: Array, hi: Array) -> Array:
+    """Mean squared violation of ``[lo, hi]``, normalised by ``hi − lo`` (smooth; zero inside)."""
+    w = hi - lo
+    return jnp.mean(jax.nn.relu((lo - u) / w) ** 2 + jax.nn.relu((u - hi) / w) ** 2)
+
+
+class LossAux(NamedTuple):
+    """Diagnostics of one loss evaluation.
+
+    Attributes:
+        plan_violation: mean squared violation of U by the planned input (in û²).
+        cl_violation: the same for the closed-loop law.
+        track_max: closed-loop max |q − q_plan| [m, rad mixed].
+        end_error: scaled final-state error of the plan.
+        success: planned u in U, closed loop tracked, everything finite.
+    """
+
+    plan_violation: Array
+    cl_violation: Array
+    track_max: Array
+    end_error: Array
+    success: Array
+
+
+def loss(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfig, steps: int) -> tuple[Array, LossAux]:
+    """The refinement loss of one task and its diagnostics (see the module docstring)."""
+    pl = planning.plan_spec(p, spec, correction(theta, spec.duration), steps=steps)
+    dt = spec.duration / steps
+    gains = control.Gains()
+    cl = simulate.closed_loop(p, gains, pl.q[0], pl.qd[0], pl.ref, dt)
+    raw = jax.vmap(lambda q, qd, a, b, c: control.pfl_input(p, gains, q, qd, control.Reference(a, b, c), False))(
+        cl.q, cl.qd, *pl.ref)
+    d = cfg.margin * p.u_max
+    v_plan = _violation(pl.u, d, p.u_max - d)
+    v_cl = _violation(raw, d, p.u_max - d)
+    err = (cl.q - pl.q) / _Q_SCALE
+    track = jnp.mean(err**2)
+    end = jnp.where(spec.kind == 0,
+                    jnp.sum(((pl.q[-1] - spec.q_end) / _Q_SCALE) ** 2) + jnp.sum((pl.qd[-1] / _Q_SCALE) ** 2),
+                    0.0)
+    total = (cfg.w_plan * v_plan + cfg.w_cl * v_cl + cfg.w_track * track + cfg.w_end * end
+             + cfg.w_reg * jnp.sum(theta**2))
+    rep = planning.feasibility(p, pl)
+    track_max = jnp.max(jnp.abs(cl.q - pl.q))
+    ok = rep.feasible & (track_max < cfg.track_tol) & jnp.isfinite(total)
+    return total, LossAux(v_plan, v_cl, track_max, end, ok)
+
+
+class RefineResult(NamedTuple):
+    """Refinement of a batch of tasks (leading axis: task).
+
+    Attributes:
+        theta: final correction coefficients, f64[B, K].
+        iterations: gradient steps taken until success (or ``max_iter``), i64[B].
+        loss_history, violation_history: loss and planned-input violation per
+            iteration, f64[B, max_iter + 1] (NaN after a task stopped).
+        success_refine: success at the refinement step ``cfg.dt``, bool[B].
+        wall_time_s: wall time of the whole batch (compilation included only
+            when ``warm`` was false), float.
+    """
+
+    theta: np.ndarray
+    iterations: np.ndarray
+    loss_history: np.ndarray
+    violation_history: np.ndarray
+    success_refine: np.ndarray
+    wall_time_s: float
+
+
+def stack(specs: list[planning.TaskSpec]) -> planning.TaskSpec:
+    """Stack task specs along a new leading axis (for ``refine_batch``)."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *specs)
+
+
+def _steps(duration_s: float, dt: float) -> int:
+    return max(int(np.ceil(duration_s / dt)), 8)
+
+
+def _make_step(p: Params, cfg: RefineConfig, steps: int):
+    opt = getattr(optax, cfg.optimizer)(cfg.learning_rate)
+    vg = jax.value_and_grad(lambda th, sp: loss(p, sp, th, cfg, steps), has_aux=True)
+
+    def one(theta, state, spec, done):
+        (val, aux), g = vg(theta, spec)
+        finite = jnp.all(jnp.isfinite(g)) & jnp.isfinite(val)
+        g = jnp.where(finite, g, 0.0)  # a diverged rollout gives no step, never a NaN
+        upd, new_state = opt.update(g, state, theta)
+        stop = done | aux.success
+        theta_new = jnp.where(stop, theta, optax.apply_updates(theta, upd))
+        new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(stop, a, b), state, new_state)
+        return theta_new, new_state, val, aux
+
+    return opt, jax.jit(jax.vmap(one))
+
+
+_STEP_CACHE: dict = {}
+
+
+def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
+                 theta0: Array | None = None, quiet: bool = True) -> RefineResult:
+    """Refine a batch of tasks in one vmapped, jitted gradient step per iteration.
+
+    Args:
+        p: model parameters.
+        specs: stacked ``TaskSpec`` (``stack``), leading axis B.
+        cfg: settings.
+        theta0: initial coefficients f64[B, K] (zeros: the plan without correction).
+        quiet: no progress bar.
+
+    Returns:
+        A ``RefineResult``. Each task stops changing at its first success.
+    """
+    b = int(specs.duration.shape[0])
+    steps = _steps(float(jnp.max(specs.duration)), cfg.dt)
+    key = (p, cfg, steps)
+    if key not in _STEP_CACHE:
+        _STEP_CACHE[key] = _make_step(p, cfg, steps)
+    opt, step = _STEP_CACHE[key]
+    theta = jnp.zeros((b, cfg.basis)) if theta0 is None else jnp.asarray(theta0, float)
+    state = jax.vmap(opt.init)(theta)
+    done = jnp.zeros(b, bool)
+    iters = np.full(b, cfg.max_iter)
+    loss_h = np.full((b, cfg.max_iter + 1), np.nan)
+    viol_h = np.full((b, cfg.max_iter + 1), np.nan)
+    bar = Progress(cfg.max_iter + 1, "refine", unit="it", quiet=quiet)
+    t0 = time.perf_counter()
+    for it in range(cfg.max_iter + 1):
+        theta_new, state, val, aux = step(theta, state, specs, done)
+        val, viol, succ = np.asarray(val), np.asarray(aux.plan_violation), np.asarray(aux.success)
+        active = ~np.asarray(done)
+        loss_h[active, it] = val[active]
+        viol_h[active, it] = viol[active]
+        newly = active & succ
+        iters[newly] = it
+        done = done | aux.success
+        theta = theta_new
+        bar.update(1, f"{int(np.asarray(done).sum())}/{b} feasible")
+        if bool(np.asarray(done).all()) or it == cfg.max_iter:
+            break
+    bar.close()
+    return RefineResult(np.asarray(theta), iters, loss_h, viol_h, np.asarray(done), time.perf_counter() - t0)
+
+
+def verify(p: Params, spec: planning.TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
+    """Re-plan one refined task at the full step and track it.
+
+    Returns:
+        ``(plan, feasibility, rollout, max error, RMS error, closed-loop u in U)``.
+    """
+    pl = planning.plan_spec(p, spec, correction(jnp.asarray(theta), spec.duration), dt=dt)
+    rep = planning.feasibility(p, pl)
+    cl, emax, erms, u_ok = planning.track(p, pl, dt)
+    return pl, rep, cl, emax, erms, u_ok
