@@ -107,11 +107,12 @@ def cmd_plot_workspace(args) -> int:
     return 0
 
 
-def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametrization="band"):
+def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametrization="band", method="random",
+               quiet=True):
     """Run one planning task; angles in degrees, frequency in Hz."""
     import numpy as np
 
-    from . import planning
+    from . import planning, refine
 
     if profile == "quintic":
         a, b = np.radians(a), np.radians(b)
@@ -126,8 +127,16 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
             raise UserError(f"{name} = {np.degrees(val):.3f} deg is outside the workspace's range "
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
     with _user_errors():
+        if method == "gradient":
+            if parametrization != "band":
+                raise UserError("--method gradient refines the band parametrization; "
+                                "use --method random with --parametrization paper")
+            cfg = refine.RefineConfig() if max_iter is None else refine.RefineConfig(max_iter=max_iter)
+            return refine.refine_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration,
+                                      np.radians(center), cfg, quiet=quiet)
         return planning.run_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
-                                 max_iter=max_iter, seed=seed, parametrization=parametrization)
+                                 max_iter=50 if max_iter is None else max_iter, seed=seed,
+                                 parametrization=parametrization)
 
 
 def _summary_row(case, r, p) -> str:
@@ -146,10 +155,16 @@ def cmd_plan(args) -> int:
     from . import io, plots
 
     p = _load_params(args.params)
-    if not args.duration > 0:
+    if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration {args.duration!r} must be > 0 s")
-    if args.max_iter < 0:
+    if args.max_iter is not None and args.max_iter < 0:
         raise UserError(f"--max-iter {args.max_iter} must be >= 0")
+    if args.batch is not None:
+        return _plan_batch(args, p)
+    if args.quintic is None and args.sine is None:
+        raise UserError("one of --quintic, --sine or --batch is required")
+    if args.duration is None:
+        raise UserError("--duration is required with --quintic or --sine")
     with _user_errors():
         io.check_writable(args.out)
         ws = io.read_workspace(args.workspace, expect_params=p)
@@ -159,16 +174,22 @@ def cmd_plan(args) -> int:
         profile, (a, b), center = "sine", args.sine, args.center
         if not b > 0:
             raise UserError(f"sine frequency {b!r} must be > 0 Hz")
-    r = _plan_task(p, ws, profile, a, b, args.duration, center, args.max_iter, args.seed, args.parametrization)
+    r = _plan_task(p, ws, profile, a, b, args.duration, center, args.max_iter, args.seed, args.parametrization,
+                   args.method, args.quiet)
     from .control import Gains
 
     with _user_errors():
         io.write_trajectory(args.out, p, r, args.method, Gains().to_dict(),
                             extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
-                                            "duration_s": args.duration, "seed": args.seed}})
+                                            "duration_s": args.duration, "seed": args.seed,
+                                            "parametrization": args.parametrization}})
     fig = pathlib.Path(args.out).with_suffix(".png")
     plots.plot_trajectory(r, p, fig, title=f"{profile} {a} {b} over {args.duration} s "
                                            f"({args.parametrization}, {args.method})")
+    if r.history is not None:
+        plots.plot_refine_history(r.history, pathlib.Path(args.out).with_name(pathlib.Path(args.out).stem
+                                                                              + "_loss.png"),
+                                  title=f"gradient refinement: {profile} {a} {b} over {args.duration} s")
     if not args.quiet:
         print(SUMMARY_HEADER)
         print(_summary_row(f"{profile} {a:g} {b:g} T={args.duration:g}", r, p))
@@ -176,6 +197,86 @@ def cmd_plan(args) -> int:
             print(f"infeasible: worst input margin {float(r.report.margin):.4f} N at t = "
                   f"{float(r.report.worst_time):.4f} s after {r.iterations} iterations")
         print(f"wrote {args.out} and {fig}")
+    return 0
+
+
+def _read_tasks(path) -> list[dict]:
+    """Tasks of ``--batch``: a JSON list of {"profile": "quintic", "alpha_start_deg", "alpha_end_deg",
+    "duration_s"} or {"profile": "sine", "amp_deg", "freq_hz", "center_deg", "duration_s"}."""
+    import json
+
+    try:
+        tasks = json.loads(pathlib.Path(path).read_text())
+    except OSError as exc:
+        raise UserError(f"cannot read task file {str(path)!r}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"task file {str(path)!r} is not valid JSON: {exc}") from None
+    keys = {"quintic": ("alpha_start_deg", "alpha_end_deg", "duration_s"),
+            "sine": ("amp_deg", "freq_hz", "center_deg", "duration_s")}
+    if not isinstance(tasks, list) or not tasks:
+        raise UserError(f"task file {str(path)!r} must hold a non-empty JSON list of tasks")
+    for i, t in enumerate(tasks):
+        if not isinstance(t, dict) or t.get("profile") not in keys:
+            raise UserError(f"task {i}: 'profile' must be 'quintic' or 'sine'")
+        need = keys[t["profile"]]
+        extra = set(t) - set(need) - {"profile"}
+        if extra:
+            raise UserError(f"task {i}: unknown key(s) {sorted(extra)}; allowed: {list(need)}")
+        for k in need:
+            v = t.get(k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise UserError(f"task {i}: {k!r} must be a number, got {v!r}")
+        if not t["duration_s"] > 0:
+            raise UserError(f"task {i}: duration_s = {t['duration_s']!r} must be > 0")
+        if t["profile"] == "sine" and not t["freq_hz"] > 0:
+            raise UserError(f"task {i}: freq_hz = {t['freq_hz']!r} must be > 0")
+    return tasks
+
+
+def _plan_batch(args, p) -> int:
+    """``dejax plan --batch``: refine every task in one vmapped call and write one HDF5."""
+    import numpy as np
+
+    from . import io, planning, refine
+
+    if args.method != "gradient" or args.parametrization != "band":
+        raise UserError("--batch runs gradient refinement of the band parametrization (the defaults)")
+    tasks = _read_tasks(args.batch)
+    with _user_errors():
+        io.check_writable(args.out)
+        ws = io.read_workspace(args.workspace, expect_params=p)
+    specs = []
+    for i, t in enumerate(tasks):
+        try:
+            if t["profile"] == "quintic":
+                specs.append(planning.band_task(p, ws["q"], ws["u"], ws["stable"], "quintic",
+                                                np.radians(t["alpha_start_deg"]), np.radians(t["alpha_end_deg"]),
+                                                t["duration_s"]))
+            else:
+                specs.append(planning.band_task(p, ws["q"], ws["u"], ws["stable"], "sine", np.radians(t["amp_deg"]),
+                                                t["freq_hz"], t["duration_s"], np.radians(t["center_deg"])))
+        except planning.PlanningError as exc:
+            raise UserError(f"task {i}: {exc}") from None
+    cfg = refine.RefineConfig() if args.max_iter is None else refine.RefineConfig(max_iter=args.max_iter)
+    r = refine.refine_batch(p, refine.stack(specs), cfg, quiet=args.quiet)
+    results = []
+    for k, spec in enumerate(specs):
+        pl, rep, cl, emax, erms, u_ok = refine.verify(p, spec, r.theta[k])
+        n = int(r.iterations[k]) + 1
+        results.append(planning.TaskResult(
+            pl, rep, refine.Correction(r.theta[k], refine.CORRECTION_SCALE), int(r.iterations[k]), r.wall_time_s,
+            "band", spec.band, cl, emax, erms, u_ok,
+            {"loss": r.loss_history[k, :n], "violation": r.violation_history[k, :n]}))
+    with _user_errors():
+        io.write_batch(args.out, p, results, tasks)
+    if not args.quiet:
+        print(SUMMARY_HEADER)
+        for t, res in zip(tasks, results):
+            label = (f"quintic {t['alpha_start_deg']:g} {t['alpha_end_deg']:g}" if t["profile"] == "quintic"
+                     else f"sine {t['amp_deg']:g} {t['freq_hz']:g} c={t['center_deg']:g}")
+            print(_summary_row(f"{label} T={t['duration_s']:g}", res, p))
+        ok = sum(bool(x.report.feasible) and x.tracking_max < cfg.track_tol for x in results)
+        print(f"{ok}/{len(results)} feasible and tracked; refined in {r.wall_time_s:.1f} s; wrote {args.out}")
     return 0
 
 
@@ -302,17 +403,21 @@ def build_parser() -> argparse.ArgumentParser:
                                     "Hz, T in s.")
     pp.add_argument("--workspace", required=True, help="workspace HDF5 file (from 'dejax workspace')")
     pp.add_argument("--out", required=True, help="trajectory HDF5 file; the figure goes beside it (.png)")
-    prof = pp.add_mutually_exclusive_group(required=True)
+    prof = pp.add_mutually_exclusive_group()
     prof.add_argument("--quintic", nargs=2, type=float, metavar=("A0", "A1"), help="quintic from A0 to A1 [deg]")
     prof.add_argument("--sine", nargs=2, type=float, metavar=("AMP", "FREQ"), help="C + AMP sin(2 pi FREQ t)")
     pp.add_argument("--center", type=float, default=0.0, help="sine centre C [deg] (default 0)")
-    pp.add_argument("--duration", type=float, required=True, help="duration T [s]")
-    pp.add_argument("--method", choices=["random"], default="random",
-                    help="hump search: 'random' (the paper's retry loop)")
+    prof.add_argument("--batch", metavar="TASKS.json",
+                      help="refine many tasks in one vmapped call (JSON list; see the README)")
+    pp.add_argument("--duration", type=float, help="duration T [s] (with --quintic or --sine)")
+    pp.add_argument("--method", choices=["gradient", "random"], default="gradient",
+                    help="gradient (default): optax refinement of the qy correction through differentiable "
+                         "closed-loop rollouts; random: the paper's random hump retry")
     pp.add_argument("--parametrization", choices=list(PARAMETRIZATIONS), default="band",
                     help="band (default): qy and alpha along the band's exact centreline, walked in qx; "
                          "paper: alpha planned, qy = P10(alpha) fitted over the equilibria")
-    pp.add_argument("--max-iter", type=int, default=200, help="random-retry iterations (default 200)")
+    pp.add_argument("--max-iter", type=int, default=None,
+                    help="iterations: random humps (default 50) or gradient steps (default 60)")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
     pp.add_argument("--quiet", action="store_true")

@@ -186,6 +186,49 @@ def _write_path(g, parametrization: str, path) -> dict:
     return {"band_interp_error_m": float(path.interp_error), "band_static_margin_N": float(path.margin)}
 
 
+def _write_result(f, params: Params, result, method: str) -> None:
+    """One planned and tracked trajectory into an HDF5 group (design.md §4 layout)."""
+    from .model import voltage_from_input
+
+    pl, cl = result.plan, result.closed_loop
+    f["t"] = np.asarray(pl.t)
+    g = f.create_group("planned")
+    g["q"], g["qd"], g["qdd"] = np.asarray(pl.q), np.asarray(pl.qd), np.asarray(pl.qdd)
+    g["z"], g["u"] = np.asarray(pl.z), np.asarray(pl.u)
+    g["voltage"] = np.asarray(voltage_from_input(params, pl.u))
+    path_info = _write_path(g, result.parametrization, result.path)
+    c = f.create_group("closed_loop")
+    c["q"], c["u"] = np.asarray(cl.q), np.asarray(cl.u)
+    rep = result.report
+    f.attrs["feasible"] = bool(rep.feasible)
+    f.attrs["method"] = method
+    f.attrs["parametrization"] = result.parametrization
+    f.attrs["iterations"] = int(result.iterations)
+    f.attrs["hump"] = json.dumps({k: np.asarray(v).tolist() for k, v in result.hump._asdict().items()})
+    if result.history is not None:
+        h = f.create_group("refine_history")
+        for k, v in result.history.items():
+            h[k] = np.asarray(v)
+    f.attrs["report"] = _json_finite({
+        "u_min": float(rep.u_min), "u_max": float(rep.u_max), "worst_time": float(rep.worst_time),
+        "margin": float(rep.margin), "tracking_max": result.tracking_max,
+        "tracking_rms": result.tracking_rms, "closed_loop_u_in_U": result.closed_loop_u_ok,
+        "wall_time_s": result.wall_time_s, "diverged": bool(rep.diverged), **path_info})
+
+
+def _atomic(path, write) -> None:
+    """Write an HDF5 file under NAME.partial with ``write(f)``, then rename it; nothing left on failure."""
+    path = check_writable(path)
+    tmp = partial_path(path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            write(f)
+        finalize(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_trajectory(path: str | os.PathLike, params: Params, result, method: str, gains: dict,
                      extra: dict | None = None) -> None:
     """Write a planned and tracked trajectory (design.md §4 layout), atomically.
@@ -198,37 +241,38 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
         gains: controller gains (JSON-able).
         extra: further root attributes (JSON-able).
     """
-    from .model import voltage_from_input
+    def write(f):
+        write_header(f, params)
+        _write_result(f, params, result, method)
+        f.attrs["gains"] = json.dumps(gains)
+        for k, v in (extra or {}).items():
+            f.attrs[k] = json.dumps(v)
 
-    path = check_writable(path)
-    tmp = partial_path(path)
-    pl, cl = result.plan, result.closed_loop
-    try:
-        with h5py.File(tmp, "w") as f:
-            write_header(f, params)
-            f["t"] = np.asarray(pl.t)
-            g = f.create_group("planned")
-            g["q"], g["qd"], g["qdd"] = np.asarray(pl.q), np.asarray(pl.qd), np.asarray(pl.qdd)
-            g["z"], g["u"] = np.asarray(pl.z), np.asarray(pl.u)
-            g["voltage"] = np.asarray(voltage_from_input(params, pl.u))
-            path_info = _write_path(g, result.parametrization, result.path)
-            c = f.create_group("closed_loop")
-            c["q"], c["u"] = np.asarray(cl.q), np.asarray(cl.u)
-            rep = result.report
-            f.attrs["feasible"] = bool(rep.feasible)
-            f.attrs["method"] = method
-            f.attrs["parametrization"] = result.parametrization
-            f.attrs["iterations"] = int(result.iterations)
-            f.attrs["hump"] = json.dumps({k: float(v) for k, v in result.hump._asdict().items()})
-            f.attrs["gains"] = json.dumps(gains)
-            f.attrs["report"] = _json_finite({
-                "u_min": float(rep.u_min), "u_max": float(rep.u_max), "worst_time": float(rep.worst_time),
-                "margin": float(rep.margin), "tracking_max": result.tracking_max,
-                "tracking_rms": result.tracking_rms, "closed_loop_u_in_U": result.closed_loop_u_ok,
-                "wall_time_s": result.wall_time_s, "diverged": bool(rep.diverged), **path_info})
-            for k, v in (extra or {}).items():
-                f.attrs[k] = json.dumps(v)
-        finalize(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    _atomic(path, write)
+
+
+def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: list[dict],
+                method: str = "gradient") -> None:
+    """Write many tasks' results into one HDF5 file, atomically.
+
+    Layout: the usual header; one group ``task_NNN`` per task (the trajectory
+    layout, plus its task description as the ``task`` attribute); and a
+    ``summary`` group with one entry per task: ``feasible``, ``iterations``,
+    ``tracking_max``, ``u_min``, ``u_max``, ``margin``.
+    """
+    def write(f):
+        write_header(f, params)
+        for k, (res, task) in enumerate(zip(results, tasks)):
+            g = f.create_group(f"task_{k:03d}")
+            _write_result(g, params, res, method)
+            g.attrs["task"] = json.dumps(task)
+        s = f.create_group("summary")
+        s["feasible"] = np.array([bool(r.report.feasible) for r in results])
+        s["iterations"] = np.array([int(r.iterations) for r in results])
+        s["tracking_max"] = np.array([r.tracking_max for r in results])
+        s["u_min"] = np.array([float(r.report.u_min) for r in results])
+        s["u_max"] = np.array([float(r.report.u_max) for r in results])
+        s["margin"] = np.array([float(r.report.margin) for r in results])
+        f.attrs["tasks"] = json.dumps(tasks)
+
+    _atomic(path, write)

@@ -20,6 +20,7 @@ differentiated by autodiff, so any smooth jnp function of t can be a profile.
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Callable, NamedTuple
 
@@ -604,8 +605,20 @@ def random_humps(seed: int, max_height: float = 1e-4):
                    jnp.array(rng.uniform(0.05, 0.3)))
 
 
-def random_retry(p: Params, make_plan: Callable[[Hump], Plan], max_iter: int = 200, seed: int = 0,
-                 max_height: float = 1e-4) -> RetryResult:
+def jit_attempt(p: Params, make_plan: Callable[[Hump], Plan]) -> Callable[[Hump], tuple[Plan, Feasibility]]:
+    """One retry attempt, jitted: ``h ↦ (plan, feasibility)``."""
+    return jax.jit(lambda h: (lambda pl: (pl, feasibility(p, pl)))(make_plan(h)))
+
+
+@functools.partial(jax.jit, static_argnums=(3,))
+def band_attempt(p: Params, spec: "TaskSpec", h: Hump, steps: int) -> tuple[Plan, Feasibility]:
+    """A band plan with hump h and its feasibility; compiled once per step count, shared by all tasks."""
+    pl = plan_spec(p, spec, hump_fn(h, spec.duration), steps=steps)
+    return pl, feasibility(p, pl)
+
+
+def random_retry(p: Params, attempt: Callable[[Hump], tuple[Plan, Feasibility]], max_iter: int = 50,
+                 seed: int = 0, max_height: float = 1e-4) -> RetryResult:
     """Algorithm 2's main loop: random humps until ``u(t) ∈ U`` or ``max_iter``.
 
     Iteration 0 is the plan without a hump (``NO_HUMP``); each further one
@@ -613,7 +626,7 @@ def random_retry(p: Params, make_plan: Callable[[Hump], Plan], max_iter: int = 2
 
     Args:
         p: model parameters.
-        make_plan: the planner as a function of the hump (either parametrization).
+        attempt: ``h ↦ (plan, feasibility)`` (``jit_attempt`` or ``band_attempt``).
         max_iter: largest number of random humps.
         seed: seed of the draws (reproducible).
         max_height: largest hump height [m].
@@ -622,7 +635,6 @@ def random_retry(p: Params, make_plan: Callable[[Hump], Plan], max_iter: int = 2
         The first feasible plan, or the one with the largest input margin
         when none was feasible, with its hump, iterations and wall time.
     """
-    attempt = jax.jit(lambda h: (lambda pl: (pl, feasibility(p, pl)))(make_plan(h)))
     draws = random_humps(seed, max_height)
     t0 = time.perf_counter()
     best = None
@@ -695,6 +707,7 @@ class TaskResult(NamedTuple):
         tracking_max, tracking_rms: max and RMS of ``|q − q_planned|`` over
             all samples and coordinates [m and rad mixed].
         closed_loop_u_ok: the saturated closed-loop input stayed in U.
+        history: gradient refinement only: ``{"loss": …, "violation": …}`` per iteration.
     """
 
     plan: Plan
@@ -708,6 +721,7 @@ class TaskResult(NamedTuple):
     tracking_max: float
     tracking_rms: float
     closed_loop_u_ok: bool
+    history: object = None
 
 
 PIN_WIDTH = 1.5e-3
@@ -716,8 +730,8 @@ PIN_WIDTH = 1.5e-3
 
 def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
                  b: float, duration: float, center: float = 0.0, dt: float = 1e-4,
-                 parametrization: str = "band") -> tuple[Callable[[Hump], Plan], object]:
-    """The planner of one task as a function of the hump, and its fitted path.
+                 parametrization: str = "band") -> tuple[Callable[[Hump], tuple[Plan, Feasibility]], object]:
+    """One task's retry attempt ``h ↦ (plan, feasibility)`` (jitted), and its fitted path.
 
     Args:
         p: model parameters.
@@ -738,11 +752,8 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
         raise PlanningError(f"unknown parametrization {parametrization!r}; allowed: {', '.join(PARAMETRIZATIONS)}")
     if parametrization == "band":
         spec = band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
-
-        def make(h: Hump) -> Plan:
-            return plan_spec(p, spec, hump_fn(h, duration), dt)
-
-        return make, spec.band
+        steps = int(round(duration / dt))
+        return (lambda h: band_attempt(p, spec, h, steps)), spec.band
     if profile == "quintic":
         q_start = nearest_equilibrium(ws_q, ws_stable, a)
         q_end = nearest_equilibrium(ws_q, ws_stable, b)
@@ -765,7 +776,8 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
     _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))
     near = path[np.argsort(np.abs(path[:, 2] - q_start[2]))[:7]]
     slope = np.polyfit(near[:, 2], near[:, 0], 1)[0] if len(near) >= 2 else 0.0
-    return paper_planner(p, alpha_fn, fit, float(q_start[0]), duration, dt, float(slope * alpha_d0)), fit
+    return jit_attempt(p, paper_planner(p, alpha_fn, fit, float(q_start[0]), duration, dt,
+                                        float(slope * alpha_d0))), fit
 
 
 
@@ -866,14 +878,14 @@ def track(p: Params, pl: Plan, dt: float):
 
 
 def run_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
-             b: float, duration: float, center: float = 0.0, dt: float = 1e-4, max_iter: int = 200,
+             b: float, duration: float, center: float = 0.0, dt: float = 1e-4, max_iter: int = 50,
              seed: int = 0, parametrization: str = "band") -> TaskResult:
     """Plan one task with the random hump retry, then track it with PFL.
 
     Arguments as ``task_planner``, plus ``max_iter`` and ``seed`` of ``random_retry``.
     """
-    make_plan, path = task_planner(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, dt, parametrization)
-    res = random_retry(p, make_plan, max_iter=max_iter, seed=seed)
+    attempt, path = task_planner(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, dt, parametrization)
+    res = random_retry(p, attempt, max_iter=max_iter, seed=seed)
     cl, emax, erms, u_ok = track(p, res.plan, dt)
     return TaskResult(res.plan, res.report, res.hump, res.iterations, res.wall_time_s, parametrization, path,
                       cl, emax, erms, u_ok)

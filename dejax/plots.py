@@ -96,3 +96,18 @@ def plot_trajectory(result, params, path, title: str | None = None) -> None:
     axs[2, 1].set_title(f"feasible={bool(rep.feasible)}  u in [{float(rep.u_min):.3f}, {float(rep.u_max):.3f}] N  "
                         f"iterations={result.iterations}", fontsize=8)
     _save(fig, path)
+
+
+def plot_refine_history(history: dict, path, title: str | None = None) -> None:
+    """Loss and planned-input violation against gradient iteration (log scale)."""
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    for a, key, label in ((ax[0], "loss", "loss"), (ax[1], "violation", "planned-input violation [û²]")):
+        v = np.asarray(history[key], float)
+        a.semilogy(np.arange(len(v)), np.where(v > 0, v, np.nan), marker=".")
+        a.set_xlabel("iteration")
+        a.set_ylabel(label)
+        a.grid(True, which="both", alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)

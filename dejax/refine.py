@@ -238,3 +238,26 @@ def verify(p: Params, spec: planning.TaskSpec, theta: Array, dt: float = simulat
     rep = planning.feasibility(p, pl)
     cl, emax, erms, u_ok = planning.track(p, pl, dt)
     return pl, rep, cl, emax, erms, u_ok
+
+
+class Correction(NamedTuple):
+    """The refined qy correction of a task (stored like the retry loop's hump)."""
+
+    theta: Array
+    scale_m: float
+
+
+def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+                b: float, duration: float, center: float = 0.0, cfg: RefineConfig = RefineConfig(),
+                quiet: bool = True) -> planning.TaskResult:
+    """Plan one task in the band parametrization with gradient refinement, then track it.
+
+    Arguments as ``planning.task_planner``; ``cfg`` sets the refinement.
+    """
+    spec = planning.band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
+    r = refine_batch(p, stack([spec]), cfg, quiet=quiet)
+    pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[0])
+    n = int(r.iterations[0]) + 1
+    history = {"loss": r.loss_history[0, :n], "violation": r.violation_history[0, :n]}
+    return planning.TaskResult(pl, rep, Correction(r.theta[0], CORRECTION_SCALE), int(r.iterations[0]),
+                               r.wall_time_s, "band", spec.band, cl, emax, erms, u_ok, history)

@@ -124,7 +124,7 @@ def test_paper_crossing_is_infeasible_and_reported(params, ws):
     qe = np.asarray(workspace.rest_pose(params, -1))
     fit = planning.fit_qy(planning.path_through_set(ws["q"], qs, qe), qs, qe)
     make = planning.paper_planner(params, planning.quintic(qs[2], qe[2], 1.0), fit, qs[0], 1.0, DT)
-    r = planning.random_retry(params, make, max_iter=3)
+    r = planning.random_retry(params, planning.jit_attempt(params, make), max_iter=3)
     assert not bool(r.report.feasible)
     assert float(r.report.u_max) > params.u_max or float(r.report.u_min) < 0
     assert r.iterations == 3
