@@ -175,12 +175,21 @@ def _make_step(p: Params, cfg: RefineConfig, steps: int):
         stop = done | aux.success
         theta_new = jnp.where(stop, theta, optax.apply_updates(theta, upd))
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(stop, a, b), state, new_state)
-        return theta_new, new_state, val, aux
+        return theta_new, new_state, val, aux, g
 
     return opt, jax.jit(jax.vmap(one))
 
 
 _STEP_CACHE: dict = {}
+
+
+def compiled_step(p: Params, cfg: RefineConfig, steps: int):
+    """The optimizer and the jitted, vmapped step ``(θ, state, specs, done) ↦ (θ', state', loss, aux, ∇loss)``,
+    cached per (params, config, step count)."""
+    key = (p, cfg, steps)
+    if key not in _STEP_CACHE:
+        _STEP_CACHE[key] = _make_step(p, cfg, steps)
+    return _STEP_CACHE[key]
 
 
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
@@ -199,10 +208,7 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     """
     b = int(specs.duration.shape[0])
     steps = _steps(float(jnp.max(specs.duration)), cfg.dt)
-    key = (p, cfg, steps)
-    if key not in _STEP_CACHE:
-        _STEP_CACHE[key] = _make_step(p, cfg, steps)
-    opt, step = _STEP_CACHE[key]
+    opt, step = compiled_step(p, cfg, steps)
     theta = jnp.zeros((b, cfg.basis)) if theta0 is None else jnp.asarray(theta0, float)
     state = jax.vmap(opt.init)(theta)
     done = jnp.zeros(b, bool)
@@ -212,7 +218,7 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     bar = Progress(cfg.max_iter + 1, "refine", unit="it", quiet=quiet)
     t0 = time.perf_counter()
     for it in range(cfg.max_iter + 1):
-        theta_new, state, val, aux = step(theta, state, specs, done)
+        theta_new, state, val, aux, _ = step(theta, state, specs, done)
         val, viol, succ = np.asarray(val), np.asarray(aux.plan_violation), np.asarray(aux.success)
         active = ~np.asarray(done)
         loss_h[active, it] = val[active]

@@ -93,7 +93,7 @@ def small_workspace(tmp_path_factory):
 def test_plan_end_to_end(tmp_path, small_workspace):
     out = tmp_path / "traj.h5"
     r = run("plan", "--workspace", str(small_workspace), "--out", str(out), "--quintic", "-24.27", "-15",
-            "--duration", "1", "--max-iter", "3", "--quiet")
+            "--duration", "1", "--method", "random", "--max-iter", "3", "--quiet")
     assert r.returncode == 0, r.stderr
     import h5py
     with h5py.File(out, "r") as f:
@@ -117,6 +117,40 @@ def test_plan_bad_input(tmp_path, small_workspace, extra, message):
     r = run("plan", "--workspace", str(small_workspace), "--out", str(out), *extra, "--quiet")
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and not out.exists() and not io.partial_path(out).exists()
+
+
+def test_plan_batch_end_to_end(tmp_path, small_workspace):
+    # --batch (gradient refinement, the default method) on two tasks: one
+    # HDF5 with a group per task and the per-task summary.
+    import h5py
+
+    tasks = tmp_path / "tasks.json"
+    tasks.write_text(json.dumps([
+        {"profile": "quintic", "alpha_start_deg": -24.27, "alpha_end_deg": -15, "duration_s": 0.5},
+        {"profile": "sine", "amp_deg": 3, "freq_hz": 1, "center_deg": -18, "duration_s": 0.5}]))
+    out = tmp_path / "b.h5"
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), "--batch", str(tasks),
+            "--max-iter", "5", "--quiet")
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out, "r") as f:
+        assert f["summary/feasible"][:].all() and "task_001/planned/u" in f
+
+
+@pytest.mark.parametrize("content, message", [
+    ("[", "not valid JSON"),
+    ("[]", "non-empty JSON list"),
+    ('[{"profile": "spiral"}]', "'profile' must be"),
+    ('[{"profile": "sine", "amp_deg": 3, "freq_hz": 1, "center_deg": 0, "duration_s": 1, "x": 1}]', "unknown key"),
+    ('[{"profile": "quintic", "alpha_start_deg": -24, "alpha_end_deg": -15, "duration_s": 0}]', "must be > 0"),
+    ('[{"profile": "quintic", "alpha_start_deg": "a", "alpha_end_deg": -15, "duration_s": 1}]', "must be a number"),
+])
+def test_plan_batch_bad_tasks(tmp_path, small_workspace, content, message):
+    tasks = tmp_path / "tasks.json"
+    tasks.write_text(content)
+    out = tmp_path / "b.h5"
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), "--batch", str(tasks), "--quiet")
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and not out.exists()
 
 
 def test_plan_bad_workspace(tmp_path, small_workspace):
