@@ -864,11 +864,21 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     return spec._replace(qxd0=xd0)
 
 
-def track(p: Params, pl: Plan, dt: float):
-    """PFL closed loop (saturation on) from the plan's start; returns (rollout, max err, RMS err, u in U)."""
+@functools.lru_cache(maxsize=None)
+def _closed_loop_jit():
     from . import simulate
 
-    cl = simulate.closed_loop(p, control.Gains(), pl.q[0], pl.qd[0], pl.ref, dt)
+    return jax.jit(simulate.closed_loop, static_argnames=("dt", "saturation", "sample_hold"))
+
+
+def _closed_loop(p, gains, q0, qd0, ref, dt):
+    """The PFL closed loop, compiled once per (shapes, dt) and reused across tasks."""
+    return _closed_loop_jit()(p, gains, q0, qd0, ref, dt=float(dt))
+
+
+def track(p: Params, pl: Plan, dt: float):
+    """PFL closed loop (saturation on) from the plan's start; returns (rollout, max err, RMS err, u in U)."""
+    cl = _closed_loop(p, control.Gains(), pl.q[0], pl.qd[0], pl.ref, dt)
     err = np.abs(np.asarray(cl.q - pl.q))
     finite = bool(np.isfinite(err).all())
     u = np.asarray(cl.u)

@@ -30,6 +30,7 @@ Many tasks are refined in one vmapped, jitted call (``refine_batch``).
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import NamedTuple
 
@@ -234,13 +235,18 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     return RefineResult(np.asarray(theta), iters, loss_h, viol_h, np.asarray(done), time.perf_counter() - t0)
 
 
+@functools.partial(jax.jit, static_argnums=(3,))
+def _verify_plan(p: Params, spec: planning.TaskSpec, theta: Array, steps: int) -> planning.Plan:
+    return planning.plan_spec(p, spec, correction(theta, spec.duration), steps=steps)
+
+
 def verify(p: Params, spec: planning.TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
     """Re-plan one refined task at the full step and track it.
 
     Returns:
         ``(plan, feasibility, rollout, max error, RMS error, closed-loop u in U)``.
     """
-    pl = planning.plan_spec(p, spec, correction(jnp.asarray(theta), spec.duration), dt=dt)
+    pl = _verify_plan(p, spec, jnp.asarray(theta, float), int(round(float(spec.duration) / dt)))
     rep = planning.feasibility(p, pl)
     cl, emax, erms, u_ok = planning.track(p, pl, dt)
     return pl, rep, cl, emax, erms, u_ok
