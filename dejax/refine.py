@@ -178,19 +178,38 @@ def _make_step(p: Params, cfg: RefineConfig, steps: int):
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(stop, a, b), state, new_state)
         return theta_new, new_state, val, aux, g
 
-    return opt, jax.jit(jax.vmap(one))
+    check = jax.jit(jax.vmap(lambda th, sp: loss(p, sp, th, cfg, steps)))
+    return opt, jax.jit(jax.vmap(one)), check
 
 
 _STEP_CACHE: dict = {}
 
 
-def compiled_step(p: Params, cfg: RefineConfig, steps: int):
-    """The optimizer and the jitted, vmapped step ``(θ, state, specs, done) ↦ (θ', state', loss, aux, ∇loss)``,
-    cached per (params, config, step count)."""
+def _compiled(p: Params, cfg: RefineConfig, steps: int):
     key = (p, cfg, steps)
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = _make_step(p, cfg, steps)
     return _STEP_CACHE[key]
+
+
+def compiled_step(p: Params, cfg: RefineConfig, steps: int):
+    """The optimizer and the jitted, vmapped step ``(θ, state, specs, done) ↦ (θ', state', loss, aux, ∇loss)``,
+    cached per (params, config, step count)."""
+    return _compiled(p, cfg, steps)[:2]
+
+
+def compiled_check(p: Params, cfg: RefineConfig, steps: int):
+    """The jitted, vmapped forward-only loss ``(θ, specs) ↦ (loss, aux)`` (no gradient), cached likewise."""
+    return _compiled(p, cfg, steps)[2]
+
+
+def _bucket(k: int, b: int) -> int:
+    """Lanes to run for k active tasks of b: the next power of two (at most b), so few shapes compile."""
+    return min(b, 1 << max(k - 1, 0).bit_length())
+
+
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda x: x[idx], tree)
 
 
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
@@ -212,27 +231,37 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     opt, step = compiled_step(p, cfg, steps)
     theta = jnp.zeros((b, cfg.basis)) if theta0 is None else jnp.asarray(theta0, float)
     state = jax.vmap(opt.init)(theta)
-    done = jnp.zeros(b, bool)
+    done = np.zeros(b, bool)
     iters = np.full(b, cfg.max_iter)
     loss_h = np.full((b, cfg.max_iter + 1), np.nan)
     viol_h = np.full((b, cfg.max_iter + 1), np.nan)
     bar = Progress(cfg.max_iter + 1, "refine", unit="it", quiet=quiet)
     t0 = time.perf_counter()
+    # Iteration 0 is a forward-only look: tasks already feasible never pay for a gradient.
+    val, aux = compiled_check(p, cfg, steps)(theta, specs)
+    loss_h[:, 0], viol_h[:, 0] = np.asarray(val), np.asarray(aux.plan_violation)
+    done = np.asarray(aux.success).copy()
+    iters[done] = 0
     for it in range(cfg.max_iter + 1):
-        theta_new, state, val, aux, _ = step(theta, state, specs, done)
-        val, viol, succ = np.asarray(val), np.asarray(aux.plan_violation), np.asarray(aux.success)
-        active = ~np.asarray(done)
-        loss_h[active, it] = val[active]
-        viol_h[active, it] = viol[active]
-        newly = active & succ
-        iters[newly] = it
-        done = done | aux.success
-        theta = theta_new
-        bar.update(1, f"{int(np.asarray(done).sum())}/{b} feasible")
-        if bool(np.asarray(done).all()) or it == cfg.max_iter:
+        bar.update(1, f"{int(done.sum())}/{b} feasible")
+        if done.all():
+            bar.update(cfg.max_iter - it, f"{b}/{b} feasible")  # stopped early: the bar ends full
             break
+        # The step evaluates the loss at θ_it and moves to θ_it+1 (a task that succeeds at θ_it
+        # is not moved). Only the active tasks run, padded to a power-of-two bucket.
+        active = np.nonzero(~done)[0]
+        k = len(active)
+        idx = np.concatenate([active, np.full(_bucket(k, b) - k, active[0])])
+        th, st, val, aux, _ = step(theta[idx], _take(state, idx), _take(specs, idx), jnp.zeros(len(idx), bool))
+        loss_h[active, it], viol_h[active, it] = np.asarray(val)[:k], np.asarray(aux.plan_violation)[:k]
+        succ = np.asarray(aux.success)[:k]
+        iters[active[succ]] = it
+        done[active[succ]] = True
+        if it < cfg.max_iter:  # the last iterate is the one evaluated, not one more step
+            theta = theta.at[active].set(th[:k])
+            state = jax.tree_util.tree_map(lambda x, n: x.at[active].set(n[:k]), state, st)
     bar.close()
-    return RefineResult(np.asarray(theta), iters, loss_h, viol_h, np.asarray(done), time.perf_counter() - t0)
+    return RefineResult(np.asarray(theta), iters, loss_h, viol_h, done, time.perf_counter() - t0)
 
 
 @functools.partial(jax.jit, static_argnums=(3,))

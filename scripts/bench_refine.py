@@ -2,7 +2,7 @@
 
 A seeded suite of tasks over the whole workspace (band parametrization for
 both methods): quintic moves between random stable equilibria within each
-side and across the unstable middle, durations 0.5–2 s, and sinusoids of
+side and across the unstable middle, durations 0.5–3 s, and sinusoids of
 several amplitudes, centres and frequencies. Success: planned u in U at every
 sample (dt = 1e-4 s) and closed-loop max task-space error < 1e-4 (m, rad).
 Times are warm (each step count is compiled once before timing).
@@ -20,11 +20,11 @@ import time
 import numpy as np
 
 import dejax
-from dejax import io, planning, plots, refine, workspace
+from dejax import io, planning, refine, workspace
 
 TRACK_TOL = 1e-4
 RETRY_MAX_ITER = 50  # the CLI default of --method random
-DURATIONS = (0.5, 1.0, 2.0)
+DURATIONS = (0.5, 1.0, 2.0, 3.0)
 
 
 def suite(ws, rng):
@@ -37,16 +37,16 @@ def suite(ws, rng):
         for _ in range(6):
             a, b = rng.choice(side, 2, replace=False)
             tasks.append(("side quintic", "quintic", float(a), float(b), float(rng.choice(DURATIONS)), 0.0))
-    for _ in range(3):
-        tasks.append(("cross quintic", "quintic", float(rng.choice(left)), float(rng.choice(right)), 1.0, 0.0))
+    for T in (1.0, 2.0, 3.0):
+        tasks.append(("cross quintic", "quintic", float(rng.choice(left)), float(rng.choice(right)), T, 0.0))
     for side, sign in ((left, -1), (right, 1)):
-        for _ in range(6):
-            amp = float(rng.choice([2.0, 4.0, 6.0]))
+        for _ in range(7):
+            amp = float(rng.choice([2.0, 4.0, 6.0, 8.0]))
             center = sign * float(rng.uniform(10.0, 18.0))
             tasks.append(("side sine", "sine", amp, float(rng.choice([0.5, 1.0, 2.0])),
                           float(rng.choice(DURATIONS)), center))
-    tasks.append(("cross sine", "sine", 20.0, 0.5, 1.0, 0.0))
-    tasks.append(("cross sine", "sine", 24.0, 1.0, 1.0, 0.0))
+    for amp, f, T in ((20.0, 0.5, 1.0), (24.0, 1.0, 1.0), (22.0, 0.25, 3.0)):
+        tasks.append(("cross sine", "sine", amp, f, T, 0.0))
     return tasks
 
 
@@ -67,6 +67,40 @@ def run_gradient(p, spec, cfg):
     r = refine.refine_batch(p, refine.stack([spec]), cfg)
     pl, rep, cl, emax, _, u_ok = refine.verify(p, spec, r.theta[0])
     return bool(rep.feasible) and emax < TRACK_TOL, int(r.iterations[0]), r.wall_time_s, rep, r
+
+
+def figure(rows, classes, path):
+    """Success per class for both methods, and wall time per task (random against gradient)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    x = np.arange(len(classes))
+    for k, (m, c) in enumerate((("random", "tab:orange"), ("gradient", "tab:blue"))):
+        ok = [sum(r[f"{m}_ok"] for r in rows if r["class"] == cl) for cl in classes]
+        a1.bar(x + (k - 0.5) * 0.38, ok, 0.38, color=c, label=m)
+    a1.bar(x, [sum(r["class"] == cl for r in rows) for cl in classes], 0.9, fill=False, edgecolor="k",
+           label="tasks")
+    a1.set_xticks(x, classes, rotation=15)
+    a1.set_ylabel("tasks solved")
+    a1.legend()
+    for cl, mk in zip(classes, "osD^v"):
+        rs = [r for r in rows if r["class"] == cl]
+        a2.scatter([r["random_s"] for r in rs], [r["gradient_s"] for r in rs], marker=mk, label=cl)
+    lim = [min(min(r["random_s"], r["gradient_s"]) for r in rows) * 0.8,
+           max(max(r["random_s"], r["gradient_s"]) for r in rows) * 1.25]
+    a2.plot(lim, lim, "k:", lw=1)
+    a2.set_xscale("log")
+    a2.set_yscale("log")
+    a2.set_xlabel("random retry wall time [s]")
+    a2.set_ylabel("gradient refinement wall time [s]")
+    a2.legend(fontsize=8)
+    fig.suptitle("bench_refine: random hump retry against gradient refinement (band parametrization)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main():
@@ -117,8 +151,10 @@ def main():
         bt.append(("batch", "quintic", float(a), float(b), 0.5, 0.0))
     bspecs = refine.stack([spec_of(p, ws, t) for t in bt])
     singles = [spec_of(p, ws, t) for t in bt]
-    refine.refine_batch(p, bspecs, cfg)  # compile
-    refine.refine_batch(p, refine.stack(singles[:1]), cfg)  # compile
+    # Compile everything both runs use: the batch's check and step buckets, and the single-task ones.
+    refine.refine_batch(p, bspecs, cfg)
+    refine.refine_batch(p, refine.stack(singles[:1]), cfg)
+    refine.refine_batch(p, refine.stack(singles[:1]), cfg._replace(max_iter=1), theta0=np.full((1, cfg.basis), 25.0))
     t0 = time.perf_counter()
     rb = refine.refine_batch(p, bspecs, cfg)
     t_batch = time.perf_counter() - t0
@@ -126,6 +162,8 @@ def main():
     rs = [refine.refine_batch(p, refine.stack([s]), cfg) for s in singles]
     t_seq = time.perf_counter() - t0
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
+    b_ok = int(rb.success_refine.sum())
+    b_it = float(np.median(rb.iterations))
 
     # Table.
     classes = sorted({r["class"] for r in rows})
@@ -156,14 +194,13 @@ def main():
                      f"t={r['random_worst_t']:.3f} s, gradient {r['gradient_margin_N']:.3g} N at "
                      f"t={r['gradient_worst_t']:.3f} s, zero dynamics diverged: {r['diverged']}")
     lines.append(f"batched {args.batch} tasks in one vmapped call: {t_batch:.2f} s; {args.batch} sequential calls: "
-                 f"{t_seq:.2f} s; speed-up {t_seq / t_batch:.2f}x; max |theta_batch - theta_single| = {same:.1e}")
+                 f"{t_seq:.2f} s; speed-up {t_seq / t_batch:.2f}x; max |theta_batch - theta_single| = {same:.1e}; "
+                 f"{b_ok}/{args.batch} feasible at the refinement step, median iterations {b_it:.0f}")
     text = "\n".join(lines)
     print(text)
     pathlib.Path(str(out) + ".txt").write_text(text + "\n")
     pathlib.Path(str(out) + ".json").write_text(json.dumps(rows, indent=1))
-    hard = max(rows, key=lambda r: len(r["gradient_loss"]))
-    plots.plot_refine_history({"loss": hard["gradient_loss"], "violation": hard["gradient_loss"]},
-                              str(out) + ".png", title=f"loss of the longest refinement: {hard['task']}")
+    figure(rows, classes, str(out) + ".png")
     print(f"wrote {out}.txt, {out}.json and {out}.png")
 
 
