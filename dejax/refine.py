@@ -203,6 +203,12 @@ def compiled_check(p: Params, cfg: RefineConfig, steps: int):
     return _compiled(p, cfg, steps)[2]
 
 
+STEP_LANES = 8
+"""Most tasks per vmapped gradient step. On the XLA CPU backend a 1-lane step of a 0.5 s task
+took 0.93 s and an 8-lane one 4.6 s (1.6x per task), but 32- and 100-lane steps stalled (the
+process sat idle in a futex wait for minutes); chunks of 8 keep most of the gain."""
+
+
 def _bucket(k: int, b: int) -> int:
     """Lanes to run for k active tasks of b: the next power of two (at most b), so few shapes compile."""
     return min(b, 1 << max(k - 1, 0).bit_length())
@@ -214,7 +220,7 @@ def _take(tree, idx):
 
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
                  theta0: Array | None = None, quiet: bool = True) -> RefineResult:
-    """Refine a batch of tasks in one vmapped, jitted gradient step per iteration.
+    """Refine a batch of tasks with vmapped, jitted gradient steps (``STEP_LANES`` tasks per call).
 
     Args:
         p: model parameters.
@@ -248,18 +254,21 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
             bar.update(cfg.max_iter - it, f"{b}/{b} feasible")  # stopped early: the bar ends full
             break
         # The step evaluates the loss at θ_it and moves to θ_it+1 (a task that succeeds at θ_it
-        # is not moved). Only the active tasks run, padded to a power-of-two bucket.
-        active = np.nonzero(~done)[0]
-        k = len(active)
-        idx = np.concatenate([active, np.full(_bucket(k, b) - k, active[0])])
-        th, st, val, aux, _ = step(theta[idx], _take(state, idx), _take(specs, idx), jnp.zeros(len(idx), bool))
-        loss_h[active, it], viol_h[active, it] = np.asarray(val)[:k], np.asarray(aux.plan_violation)[:k]
-        succ = np.asarray(aux.success)[:k]
-        iters[active[succ]] = it
-        done[active[succ]] = True
-        if it < cfg.max_iter:  # the last iterate is the one evaluated, not one more step
-            theta = theta.at[active].set(th[:k])
-            state = jax.tree_util.tree_map(lambda x, n: x.at[active].set(n[:k]), state, st)
+        # is not moved). Only the active tasks run, at most STEP_LANES per call, each call
+        # padded to a power-of-two bucket.
+        all_active = np.nonzero(~done)[0]
+        for active in np.array_split(all_active, -(-len(all_active) // STEP_LANES)):
+            k = len(active)
+            idx = np.concatenate([active, np.full(_bucket(k, min(b, STEP_LANES)) - k, active[0])])
+            th, st, val, aux, _ = step(theta[idx], _take(state, idx), _take(specs, idx),
+                                       jnp.zeros(len(idx), bool))
+            loss_h[active, it], viol_h[active, it] = np.asarray(val)[:k], np.asarray(aux.plan_violation)[:k]
+            succ = np.asarray(aux.success)[:k]
+            iters[active[succ]] = it
+            done[active[succ]] = True
+            if it < cfg.max_iter:  # the last iterate is the one evaluated, not one more step
+                theta = theta.at[active].set(th[:k])
+                state = jax.tree_util.tree_map(lambda x, n: x.at[active].set(n[:k]), state, st)
     bar.close()
     return RefineResult(np.asarray(theta), iters, loss_h, viol_h, done, time.perf_counter() - t0)
 

@@ -7,7 +7,7 @@ several amplitudes, centres and frequencies. Success: planned u in U at every
 sample (dt = 1e-4 s) and closed-loop max task-space error < 1e-4 (m, rad).
 Times are warm (each step count is compiled once before timing).
 
-    python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine]
+    python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine] [--phase all|suite|batch]
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ import json
 import pathlib
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import dejax
@@ -103,11 +105,102 @@ def figure(rows, classes, path):
     plt.close(fig)
 
 
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda x: x[idx], tree)
+
+
+def _timed(fn, repeats=3):
+    """Median wall time [s] of ``fn()`` (its outputs blocked on) over ``repeats`` runs."""
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn()[0])
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def batch_phase(p, ws, n, cfg, out):
+    """Batched against sequential on n side quintics of 0.5 s between random stable equilibria.
+
+    Three measurements: the forward-only check and one gradient step (the
+    units of work ``refine_batch`` is made of) on n lanes against n one-lane
+    calls, and whole ``refine_batch`` runs (each task stops at its own first
+    success, so one slow task sets the batched time).
+    """
+    rng = np.random.default_rng(20261216)
+    q, st = ws["q"], ws["stable"]
+    deg = np.degrees(q[:, 2])
+    pool = [deg[st & (deg < -5)], deg[st & (deg > 5)]]
+    singles = []
+    for i in range(n):
+        a, b = rng.choice(pool[i % 2], 2, replace=False)
+        singles.append(spec_of(p, ws, ("batch", "quintic", float(a), float(b), 0.5, 0.0)))
+    bspecs = refine.stack(singles)
+    ones = [refine.stack([s]) for s in singles]
+    steps = refine._steps(0.5, cfg.dt)
+    check = refine.compiled_check(p, cfg, steps)
+    assert n % refine.STEP_LANES == 0, "use a batch size divisible by refine.STEP_LANES"
+    opt, step = refine.compiled_step(p, cfg, steps)
+    th = jnp.full((n, cfg.basis), 1.0)  # a non-zero correction: a real gradient step
+    stt = jax.vmap(opt.init)(th)
+    live = jnp.zeros(n, bool)
+
+    st1 = jax.tree_util.tree_map(lambda x: x[:1], stt)
+
+    # One call after the other, each result waited for (as a loop over tasks would use it).
+    def seq_check():
+        return [jax.block_until_ready(check(th[:1], o)[0]) for o in ones]
+
+    def seq_step():
+        return [jax.block_until_ready(step(th[:1], st1, o, live[:1])[0]) for o in ones]
+
+    res = {}
+    lanes = refine.STEP_LANES
+
+    def chunked_step():  # as refine_batch runs it: STEP_LANES tasks per call
+        return [jax.block_until_ready(step(th[i:i + lanes], _take(stt, slice(i, i + lanes)),
+                                           _take(bspecs, slice(i, i + lanes)), live[i:i + lanes])[0])
+                for i in range(0, n, lanes)]
+
+    for name, fb, fs in (("check", lambda: check(th, bspecs), seq_check),
+                         ("step", chunked_step, seq_step)):
+        print(f"timing {name} ...", flush=True)
+        jax.block_until_ready(fb())  # compile
+        fs()
+        res[name] = (_timed(fb), _timed(fs))
+    # Whole refinements (compile first: the batch's buckets and the one-lane ones).
+    refine.refine_batch(p, bspecs, cfg)
+    refine.refine_batch(p, ones[0], cfg._replace(max_iter=1), theta0=np.full((1, cfg.basis), 25.0))
+    t0 = time.perf_counter()
+    rb = refine.refine_batch(p, bspecs, cfg)
+    t_batch = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rs = [refine.refine_batch(p, o, cfg) for o in ones]
+    t_seq = time.perf_counter() - t0
+    same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
+    lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
+             f"{cfg.dt:g} s, {steps} steps); medians of 3 runs",
+             f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}"]
+    for name, label in (("check", "forward-only loss (iteration 0)"),
+                        ("step", f"one gradient step ({lanes} per call)")):
+        b_, s_ = res[name]
+        lines.append(f"{label:34s} {b_:10.3f} {s_:13.3f} {s_ / b_:8.1f}x")
+    lines.append(f"{'whole refine_batch (max_iter ' + str(cfg.max_iter) + ')':34s} {t_batch:10.3f} {t_seq:13.3f} "
+                 f"{t_seq / t_batch:8.1f}x   (one run; {int(rb.success_refine.sum())}/{n} feasible, iterations "
+                 f"median {np.median(rb.iterations):.0f}, max {rb.iterations.max()})")
+    lines.append(f"max |theta_batch - theta_single| = {same:.1e}")
+    text = "\n".join(lines)
+    print(text)
+    pathlib.Path(str(out) + "_batch.txt").write_text(text + "\n")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", help="workspace file (default: build the 200 x 200 x 400 one)")
     ap.add_argument("--out", default="data/bench_refine", help="output stem for the table and figure")
-    ap.add_argument("--batch", type=int, default=100, help="tasks in the batched-vs-sequential run")
+    ap.add_argument("--batch", type=int, default=96, help="tasks in the batched-vs-sequential run")
+    ap.add_argument("--phase", choices=("all", "suite", "batch"), default="all",
+                    help="run the task suite, the batched-vs-sequential run, or both (default)")
     args = ap.parse_args()
     p = dejax.Params()
     out = pathlib.Path(args.out)
@@ -116,10 +209,14 @@ def main():
     if not args.workspace:
         workspace.build_workspace(p, workspace.Grid(200, 200, 400), wpath, quiet=True)
     ws = io.read_workspace(wpath)
+    cfg = refine.RefineConfig(max_iter=30)
+    if args.phase in ("all", "batch"):
+        batch_phase(p, ws, args.batch, cfg, out)
+    if args.phase == "batch":
+        return
     rng = np.random.default_rng(20261215)
     tasks = suite(ws, rng)
     specs = [spec_of(p, ws, t) for t in tasks]
-    cfg = refine.RefineConfig(max_iter=30)
     # Warm-up: compile each step count once for both methods.
     for T in sorted({t[4] for t in tasks}):
         k = next(i for i, t in enumerate(tasks) if t[4] == T)
@@ -140,30 +237,6 @@ def main():
         print(f"{r['class']:14s} {r['task']:38s} random {r['random_ok']!s:5s} {r['random_iter']:3d} "
               f"{r['random_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} {r['gradient_iter']:3d} "
               f"{r['gradient_s']:7.2f}s", flush=True)
-
-    # Batched against sequential: side quintics of 0.5 s between random stable equilibria.
-    q, st = ws["q"], ws["stable"]
-    deg = np.degrees(q[:, 2])
-    pool = [deg[st & (deg < -5)], deg[st & (deg > 5)]]
-    bt = []
-    for i in range(args.batch):
-        a, b = rng.choice(pool[i % 2], 2, replace=False)
-        bt.append(("batch", "quintic", float(a), float(b), 0.5, 0.0))
-    bspecs = refine.stack([spec_of(p, ws, t) for t in bt])
-    singles = [spec_of(p, ws, t) for t in bt]
-    # Compile everything both runs use: the batch's check and step buckets, and the single-task ones.
-    refine.refine_batch(p, bspecs, cfg)
-    refine.refine_batch(p, refine.stack(singles[:1]), cfg)
-    refine.refine_batch(p, refine.stack(singles[:1]), cfg._replace(max_iter=1), theta0=np.full((1, cfg.basis), 25.0))
-    t0 = time.perf_counter()
-    rb = refine.refine_batch(p, bspecs, cfg)
-    t_batch = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    rs = [refine.refine_batch(p, refine.stack([s]), cfg) for s in singles]
-    t_seq = time.perf_counter() - t0
-    same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
-    b_ok = int(rb.success_refine.sum())
-    b_it = float(np.median(rb.iterations))
 
     # Table.
     classes = sorted({r["class"] for r in rows})
@@ -193,9 +266,6 @@ def main():
         lines.append(f"  {r['class']:14s} {r['task']:38s} best margin random {r['random_margin_N']:.3g} N at "
                      f"t={r['random_worst_t']:.3f} s, gradient {r['gradient_margin_N']:.3g} N at "
                      f"t={r['gradient_worst_t']:.3f} s, zero dynamics diverged: {r['diverged']}")
-    lines.append(f"batched {args.batch} tasks in one vmapped call: {t_batch:.2f} s; {args.batch} sequential calls: "
-                 f"{t_seq:.2f} s; speed-up {t_seq / t_batch:.2f}x; max |theta_batch - theta_single| = {same:.1e}; "
-                 f"{b_ok}/{args.batch} feasible at the refinement step, median iterations {b_it:.0f}")
     text = "\n".join(lines)
     print(text)
     pathlib.Path(str(out) + ".txt").write_text(text + "\n")

@@ -54,9 +54,11 @@ def test_infeasible_start_becomes_feasible(params, specs):
     assert bool(rep.feasible) and emax < 1e-5 and u_ok
 
 
-def test_batch_equals_per_task(params, specs):
+@pytest.mark.parametrize("lanes", [8, 1])
+def test_batch_equals_per_task(params, specs, lanes, monkeypatch):
     # Two different tasks (durations 0.5 s each, so the same step) refined in one vmapped call
-    # give the per-task results to 1e-9.
+    # (lanes=8), or in chunks of one task per call (lanes=1), give the per-task results to 1e-9.
+    monkeypatch.setattr(refine, "STEP_LANES", lanes)
     theta0 = np.stack([BAD, 0.5 * BAD])
     batch = refine.refine_batch(params, refine.stack(specs), CFG, theta0=theta0)
     for k, spec in enumerate(specs):
