@@ -237,7 +237,6 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     opt, step = compiled_step(p, cfg, steps)
     theta = jnp.zeros((b, cfg.basis)) if theta0 is None else jnp.asarray(theta0, float)
     state = jax.vmap(opt.init)(theta)
-    done = np.zeros(b, bool)
     iters = np.full(b, cfg.max_iter)
     loss_h = np.full((b, cfg.max_iter + 1), np.nan)
     viol_h = np.full((b, cfg.max_iter + 1), np.nan)

@@ -105,10 +105,6 @@ def figure(rows, classes, path):
     plt.close(fig)
 
 
-def _take(tree, idx):
-    return jax.tree_util.tree_map(lambda x: x[idx], tree)
-
-
 def _timed(fn, repeats=3):
     """Median wall time [s] of ``fn()`` (its outputs blocked on) over ``repeats`` runs."""
     ts = []
@@ -158,8 +154,8 @@ def batch_phase(p, ws, n, cfg, out):
     lanes = refine.STEP_LANES
 
     def chunked_step():  # as refine_batch runs it: STEP_LANES tasks per call
-        return [jax.block_until_ready(step(th[i:i + lanes], _take(stt, slice(i, i + lanes)),
-                                           _take(bspecs, slice(i, i + lanes)), live[i:i + lanes])[0])
+        return [jax.block_until_ready(step(th[i:i + lanes], refine._take(stt, slice(i, i + lanes)),
+                                           refine._take(bspecs, slice(i, i + lanes)), live[i:i + lanes])[0])
                 for i in range(0, n, lanes)]
 
     for name, fb, fs in (("check", lambda: check(th, bspecs), seq_check),
