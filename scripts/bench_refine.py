@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import dejax
+from _bench import median_time
 from dejax import io, planning, refine, workspace
 
 TRACK_TOL = 1e-4
@@ -105,16 +106,6 @@ def figure(rows, classes, path):
     plt.close(fig)
 
 
-def _timed(fn, repeats=3):
-    """Median wall time [s] of ``fn()`` (its outputs blocked on) over ``repeats`` runs."""
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn()[0])
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
-
-
 def batch_phase(p, ws, n, cfg, out):
     """Batched against sequential on n side quintics of 0.5 s between random stable equilibria.
 
@@ -163,7 +154,7 @@ def batch_phase(p, ws, n, cfg, out):
         print(f"timing {name} ...", flush=True)
         jax.block_until_ready(fb())  # compile
         fs()
-        res[name] = (_timed(fb), _timed(fs))
+        res[name] = (median_time(fb, 3), median_time(fs, 3))
     # Whole refinements (compile first: the batch's buckets and the one-lane ones).
     refine.refine_batch(p, bspecs, cfg)
     refine.refine_batch(p, ones[0], cfg._replace(max_iter=1), theta0=np.full((1, cfg.basis), 25.0))

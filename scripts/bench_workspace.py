@@ -37,6 +37,7 @@ import jax  # noqa: E402
 
 import dejax  # noqa: E402
 from dejax import workspace  # noqa: E402
+from _bench import median_time  # noqa: E402
 from reference import sympy_potential  # noqa: E402
 
 
@@ -79,15 +80,6 @@ def literal_loop(p, grid, qmap, G, J, n_points):
             _ = (Gz[:2] >= 0).all() and (Gz[:2] <= p.u_max).all()
         prev = Gz[2]
     return n_points / (time.perf_counter() - t0)
-
-
-def median_time(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def main():
