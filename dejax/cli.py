@@ -127,6 +127,14 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
             raise UserError(f"{name} = {np.degrees(val):.3f} deg is outside the workspace's range "
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
     with _user_errors():
+        if parametrization == "input":
+            if profile != "quintic" or method != "gradient":
+                raise UserError("--parametrization input plans rest-to-rest moves (--quintic) by gradient "
+                                "descent on the inputs; use it with --quintic and --method gradient")
+            from . import crossing
+
+            cfg = crossing.CrossingConfig() if max_iter is None else crossing.CrossingConfig(max_iter=max_iter)
+            return crossing.crossing_task(p, ws["q"], ws["stable"], a, b, duration, cfg, quiet=quiet)
         if method == "gradient":
             if parametrization != "band":
                 raise UserError("--method gradient refines the band parametrization; "
@@ -140,11 +148,18 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
 
 
 def _summary_row(case, r, p) -> str:
+    """One row of the summary table; an input-space plan counts as feasible only if it also arrives."""
     if bool(r.report.diverged):
         return f"{case:44s} {'False':>8s} {r.iterations:>5d}   zero dynamics diverged (qx blew up); no finite plan"
+    ok, note = bool(r.report.feasible), ""
+    if r.parametrization == "input":
+        from . import crossing
+
+        arrived = crossing.arrived(r.path)
+        ok, note = ok and arrived, f"  arrives at q_end at rest: {arrived}"
     v = (r.report.u_max / p.gamma) ** 0.5 if r.report.u_max > 0 else 0.0
-    return (f"{case:44s} {str(bool(r.report.feasible)):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
-            f"{float(r.report.u_min):>9.4f} {float(r.report.u_max):>9.4f} {float(v):>9.0f}")
+    return (f"{case:44s} {str(ok):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
+            f"{float(r.report.u_min):>9.4f} {float(r.report.u_max):>9.4f} {float(v):>9.0f}{note}")
 
 
 SUMMARY_HEADER = (f"{'case':44s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>12s} {'u min [N]':>9s} "
@@ -323,13 +338,18 @@ def cmd_reproduce(args) -> int:
     ]
     rows = []
     for label, profile, (a, b), T, center, stem in cases:
-        for par in ("band", "paper"):
-            r = _plan_task(p, ws, profile, a, b, T, center, max_iter=REPRODUCE_MAX_ITER, seed=0,
-                           parametrization=par)
-            io.write_trajectory(out / f"{stem}_{par}.h5", p, r, "random", Gains().to_dict(),
+        # The crossing of Fig. 4 also in input space (dejax.crossing), the one form that crosses.
+        for par in ("band", "paper") + (("input",) if stem == "fig4" else ()):
+            method = "gradient" if par == "input" else "random"
+            r = _plan_task(p, ws, profile, a, b, T, center, max_iter=None if par == "input" else REPRODUCE_MAX_ITER,
+                           seed=0, parametrization=par, method=method, quiet=args.quiet)
+            io.write_trajectory(out / f"{stem}_{par}.h5", p, r, method, Gains().to_dict(),
                                 extra={"task": {"profile": profile, "a": a, "b": b, "center_deg": center,
                                                 "duration_s": T}})
             plots.plot_trajectory(r, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
+            if r.history is not None:
+                plots.plot_refine_history(r.history, out / f"{stem}_{par}_loss.png",
+                                          title=f"{label}: input-space gradient descent")
             rows.append(_summary_row(f"{label} [{par}]", r, p))
     if not args.quiet:
         print(f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "
@@ -339,8 +359,10 @@ def cmd_reproduce(args) -> int:
         for row in rows:
             print(row)
         print("Within one side the band parametrization keeps u well inside U where the paper's qy fit "
-              "does not. The crossings (Figs. 4-5) leave U in both: every zero dynamics is unstable "
-              "near the straight pose for all u in U (README, 'Crossing the middle').")
+              "does not. Planned in task space, the crossings (Figs. 4-5) leave U in both: every zero "
+              "dynamics is unstable near the straight pose for all u in U. 'input' plans the DEA inputs "
+              "inside U and takes q from the forward dynamics: it crosses (Fig. 4), with alpha not "
+              "monotone (README, 'Crossing the middle').")
         print(f"wrote the trajectories and figures to {out}")
     return 0
 
@@ -413,11 +435,14 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--method", choices=["gradient", "random"], default="gradient",
                     help="gradient (default): optax refinement of the qy correction through differentiable "
                          "closed-loop rollouts; random: the paper's random hump retry")
-    pp.add_argument("--parametrization", choices=list(PARAMETRIZATIONS), default="band",
+    pp.add_argument("--parametrization", choices=list(PARAMETRIZATIONS) + ["input"], default="band",
                     help="band (default): qy and alpha along the band's exact centreline, walked in qx; "
-                         "paper: alpha planned, qy = P10(alpha) fitted over the equilibria")
+                         "paper: alpha planned, qy = P10(alpha) fitted over the equilibria; input: the DEA "
+                         "inputs planned inside U and q from the forward dynamics (crosses the unstable "
+                         "middle; --quintic only)")
     pp.add_argument("--max-iter", type=int, default=None,
-                    help="iterations: random humps (default 50) or gradient steps (default 60)")
+                    help="iterations: random humps (default 50), gradient steps (default 60) or, with "
+                         "--parametrization input, input-space steps (default 600)")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
     pp.add_argument("--quiet", action="store_true")

@@ -176,6 +176,12 @@ def _json_finite(d: dict) -> str:
 
 def _write_path(g, parametrization: str, path) -> dict:
     """Store the fitted path of a plan; return its summary numbers for the report."""
+    if parametrization == "input":
+        g["input_coefficients"] = np.asarray(path.theta)
+        g["input_coefficients"].attrs["basis"] = (
+            "u_i(t) = (1-e) ubar_i + e u_frac u_max sigmoid(sum_k theta_ik phi_k(t)); dejax.crossing")
+        g["input_coefficients"].attrs["config"] = json.dumps(path.config._asdict())
+        return {"end_error": [float(x) for x in path.end_error]}
     if parametrization == "paper":
         g["qy_fit_chebyshev"] = np.asarray(path.coeffs)
         g["qy_fit_chebyshev"].attrs["alpha_range_rad"] = [float(path.lo), float(path.hi)]

@@ -99,9 +99,12 @@ def plot_trajectory(result, params, path, title: str | None = None) -> None:
 
 
 def plot_refine_history(history: dict, path, title: str | None = None) -> None:
-    """Loss and planned-input violation against gradient iteration (log scale)."""
+    """Loss and the second recorded term (planned-input violation, or the settle error of an input-space
+    plan) against gradient iteration (log scale)."""
+    labels = {"violation": "planned-input violation [û²]", "settle": "settle error (scaled)"}
+    second = "violation" if "violation" in history else "settle"
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    for a, key, label in ((ax[0], "loss", "loss"), (ax[1], "violation", "planned-input violation [û²]")):
+    for a, key, label in ((ax[0], "loss", "loss"), (ax[1], second, labels[second])):
         v = np.asarray(history[key], float)
         a.semilogy(np.arange(len(v)), np.where(v > 0, v, np.nan), marker=".")
         a.set_xlabel("iteration")

@@ -1,0 +1,144 @@
+"""The input-space crossing planner (dejax.crossing): inputs in U, rollout vs SciPy, plan consistency,
+the Fig. 4 crossing and its optimiser.
+
+The Fig. 4 solution θ in ``tests/fig4_crossing_theta.json`` was found by
+``crossing.optimise`` from ``initial_theta`` with the default config (the
+same run as ``dejax reproduce``); storing it keeps CI short, and the last
+test re-finds it from a perturbed start.
+"""
+
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dejax import crossing, model, planning, simulate, workspace
+
+DT = simulate.DEFAULT_DT
+THETA_FILE = pathlib.Path(__file__).with_name("fig4_crossing_theta.json")
+
+
+@pytest.fixture(scope="module")
+def fig4(params):
+    task = crossing.make_task(params, workspace.rest_pose(params, 1), workspace.rest_pose(params, -1), 2.0)
+    return task, jnp.asarray(json.loads(THETA_FILE.read_text()))
+
+
+def test_inputs_stay_in_U_for_any_theta(params, rng):
+    # u ∈ [0, û] by construction, for wild coefficients and ends with nonzero static inputs;
+    # u(0) = u_start and u(T) = u_end exactly (to round-off).
+    task = crossing.Task(jnp.zeros(3), jnp.zeros(3), jnp.array([0.1, 0.3]), jnp.array([0.5, 0.0]), jnp.array(1.5))
+    cfg = crossing.CrossingConfig()
+    t = jnp.linspace(0.0, 1.5, 3001)
+    for _ in range(5):
+        theta = jnp.asarray(rng.normal(0.0, 20.0, (2, cfg.basis)))
+        u = np.asarray(jax.vmap(lambda tk: crossing.inputs(params, task, theta, cfg, tk))(t))
+        assert u.min() >= 0.0 and u.max() <= params.u_max
+        assert np.abs(u[0] - [0.1, 0.3]).max() < 1e-15 and np.abs(u[-1] - [0.5, 0.0]).max() < 1e-15
+
+
+def test_rollout_matches_solve_ivp(params, fig4):
+    # RK4 with u(t) at every stage against SciPy's DOP853 (rtol 1e-10) on the same u(t):
+    # the first 0.8 s of the Fig. 4 crossing (through the snap), < 1e-6 relative in q.
+    from scipy.integrate import solve_ivp
+
+    task, theta = fig4
+    cfg = crossing.CrossingConfig()
+    n = 8000
+    ours = crossing.rollout(params, task, theta, cfg, 20000)
+    rhs = jax.jit(lambda t, x: simulate.plant_rhs(params, x, crossing.inputs(params, task, theta, cfg, t)))
+    sol = solve_ivp(lambda t, x: np.asarray(rhs(t, jnp.asarray(x))), (0.0, n * DT),
+                    np.concatenate([np.asarray(task.q_start), np.zeros(3)]), method="DOP853", rtol=1e-10,
+                    atol=1e-13, t_eval=np.arange(0, n + 1, 400) * DT)
+    got = np.asarray(ours.q)[:n + 1:400]
+    err = np.abs(got - sol.y[:3].T).max(axis=0) / np.abs(sol.y[:3]).max(axis=1)
+    assert err.max() < 1e-6
+
+
+def test_plan_is_dynamically_consistent(params, fig4):
+    # The plan's u (inverse dynamics of the sampled q, q̇, q̈) equals the planned u(t) to 1e-9 û;
+    # eq. (6) holds to 1e-8 relative; u from 6th-order differences of q alone agrees to 1e-6 û.
+    task, theta = fig4
+    cfg = crossing.CrossingConfig()
+    pl = crossing.plan(params, task, theta, cfg, DT)
+    u_t = jax.vmap(lambda tk: crossing.inputs(params, task, theta, cfg, tk))(pl.t)
+    assert float(jnp.abs(pl.u - u_t).max()) < 1e-9 * params.u_max
+
+    def rel(q, qd, qdd):
+        f = model.mass_matrix(params) @ qdd + model.damping_matrix(params, q) @ qd + model.generalized_force(params, q)
+        j0 = planning.annihilator(params, q)
+        return jnp.abs(j0 @ f) / (jnp.linalg.norm(j0) * jnp.linalg.norm(f))
+
+    assert float(jax.vmap(rel)(pl.q, pl.qd, pl.qdd).max()) < 1e-8
+    q = np.asarray(pl.q)
+    c1 = np.array([-1 / 60, 3 / 20, -3 / 4, 0, 3 / 4, -3 / 20, 1 / 60]) / DT
+    c2 = np.array([1 / 90, -3 / 20, 3 / 2, -49 / 18, 3 / 2, -3 / 20, 1 / 90]) / DT**2
+    for k in range(3, len(q) - 3, 251):
+        win = q[k - 3:k + 4]
+        qd, qdd = c1 @ win, c2 @ win
+        qk = jnp.array(q[k])
+        J = np.asarray(model.actuation_jacobian(params, qk))
+        f = (np.asarray(model.mass_matrix(params)) @ qdd + np.asarray(model.damping_matrix(params, qk)) @ qd
+             + np.asarray(model.generalized_force(params, qk)))
+        assert np.abs(np.linalg.solve(J @ J.T, J @ f) - np.asarray(pl.u[k])).max() < 1e-6 * params.u_max
+
+
+def test_fig4_crossing_is_feasible_arrives_and_is_tracked(params, fig4):
+    # The stored solution, re-planned at 1e-4 s: u in U at every sample, α from −24.27° to +24.27°
+    # through the straight pose, at q_end at rest within the config's tolerances, and the PFL closed
+    # loop (saturation on) tracks it to < 1e-6 (m, rad).
+    task, theta = fig4
+    cfg = crossing.CrossingConfig()
+    pl = crossing.plan(params, task, theta, cfg, DT)
+    rep = planning.feasibility(params, pl)
+    assert bool(rep.feasible)
+    a = np.degrees(np.asarray(pl.q[:, 2]))
+    assert a[0] < -24 and a[-1] > 24 and a.max() < 24.27 + 0.1
+    end = np.concatenate([np.asarray(pl.q[-1] - task.q_end), np.asarray(pl.qd[-1])])
+    assert crossing.arrived(crossing.InputPath(np.asarray(theta), task, cfg, end))
+    _, emax, _, u_ok = planning.track(params, pl, DT)
+    assert emax < 1e-6 and u_ok
+    # the refinement step (5e-4 s) and the plan step agree on the final state to 1e-8 (m, rad, /s)
+    coarse = crossing.rollout(params, task, theta, cfg, int(round(2.0 / cfg.dt)))
+    assert np.abs(np.asarray(coarse.q[-1] - pl.q[-1])).max() < 1e-8
+    assert np.abs(np.asarray(coarse.qd[-1] - pl.qd[-1])).max() < 1e-8
+
+
+def test_loss_gradient_matches_central_differences(params, fig4):
+    # jax.grad of the loss through the 2 s rollout against central differences (h = 1e-6) along two
+    # random directions, to 1e-5 relative.
+    task, theta = fig4
+    cfg = crossing.CrossingConfig()
+    steps = int(round(2.0 / cfg.dt))
+    f = jax.jit(lambda th: crossing.loss(params, task, th, cfg, steps)[0])
+    g = jax.grad(f)(theta + 0.05)
+    assert bool(jnp.all(jnp.isfinite(g)))
+    for seed in (0, 1):
+        d = jax.random.normal(jax.random.PRNGKey(seed), theta.shape)
+        h = 1e-6
+        fd = (f(theta + 0.05 + h * d) - f(theta + 0.05 - h * d)) / (2 * h)
+        assert abs(float(jnp.vdot(g, d)) - float(fd)) <= 1e-5 * abs(float(fd))
+
+
+def test_optimiser_recovers_a_perturbed_solution(params, fig4):
+    # From the stored θ with the braking DEA's coefficients shifted by +0.5 (the plan misses q_end),
+    # Adam gets back to a successful plan.
+    task, theta = fig4
+    cfg = crossing.CrossingConfig(learning_rate=0.03, max_iter=200)
+    start = theta.at[0].add(0.5)
+    steps = int(round(2.0 / cfg.dt))
+    assert not bool(crossing.loss(params, task, start, cfg, steps)[1].success)
+    res = crossing.optimise(params, task, cfg, theta0=start)
+    assert res.success and res.iterations > 0
+
+
+def test_make_task_rejects_bad_input(params):
+    q = workspace.rest_pose(params, 1)
+    with pytest.raises(planning.PlanningError, match="duration"):
+        crossing.make_task(params, q, q, 0.0)
+    straight_far = jnp.array([0.0, params.Lb * 0.97, 0.0])  # static input far outside U
+    with pytest.raises(planning.PlanningError, match="outside"):
+        crossing.make_task(params, straight_far, q, 1.0)
