@@ -9,7 +9,8 @@ dynamics, eq. (1), so eq. (6) holds identically along the plan:
 
     u_i(t) = (1 − e(t)) ū_i(t) + e(t) ρ û σ(Σ_k θ_ik φ_k(t)),   i = 1, 2,
 
-with ``ū`` the smoothstep blend from q_start's static input to q_end's, ``e``
+with ``ū`` the smoothstep blend from q_start's static input to q_end's (flat
+over each end ramp, so that the envelope hands over to exactly those), ``e``
 a smoothstep plateau envelope (0 at both ends, 1 inside; ramps of
 ``ramp · T``), ``σ`` the logistic function, ``ρ = u_frac`` and ``φ_k``
 Gaussian bumps centred on ``K`` equally spaced times with the spacing as
@@ -132,7 +133,8 @@ def inputs(p: Params, task: Task, theta: Array, cfg: CrossingConfig, t: Array) -
     width = 1.0 / (cfg.basis - 1)
     phi = jnp.exp(-0.5 * ((s - centres) / width) ** 2)
     env = _smoothstep(s / cfg.ramp) * _smoothstep((1.0 - s) / cfg.ramp)
-    base = task.u_start + (task.u_end - task.u_start) * _smoothstep(s)
+    # ū holds u_start over the first ramp and u_end over the last one.
+    base = task.u_start + (task.u_end - task.u_start) * _smoothstep((s - cfg.ramp) / (1.0 - 2.0 * cfg.ramp))
     return (1.0 - env) * base + env * cfg.u_frac * p.u_max * jax.nn.sigmoid(theta @ phi)
 
 

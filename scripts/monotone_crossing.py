@@ -4,11 +4,12 @@ Plans the Fig. 4 crossing (0 V pose at −24.27° to the one at +24.27°, 2 s) i
 input space (``dejax.crossing``), first without any monotonicity term, then
 continues from that solution with an increasing penalty on α moving
 backwards (``w_monotone``). For each stage it prints whether the plan
-arrives at q_end at rest, how far α moves backwards in total [deg], the
+arrives at q_end at rest (``crossing.arrived``), whether the stage met its
+goal (arrived, and α moving backwards by at most ``--backwards-tol``), how far α moves backwards in total [deg], the
 input range and the closed-loop tracking error, and saves a figure of α(t)
 and u(t) for every stage.
 
-    python scripts/monotone_crossing.py [--out data/monotone_crossing] [--weights 1 10 100]
+    python scripts/monotone_crossing.py [--out data/monotone_crossing] [--weights 1 10 100 1000 10000]
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def backwards_deg(pl) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="data/monotone_crossing")
-    ap.add_argument("--weights", type=float, nargs="+", default=[1.0, 10.0, 100.0])
+    ap.add_argument("--weights", type=float, nargs="+", default=[1.0, 10.0, 100.0, 1000.0, 10000.0])
     ap.add_argument("--iters", type=int, default=300, help="Adam steps per continuation stage")
     ap.add_argument("--backwards-tol", type=float, default=0.01,
                     help="a continuation stage succeeds when alpha moves backwards by at most this [deg]")
@@ -52,18 +53,19 @@ def main() -> None:
         pl = crossing.plan(p, task, theta, c)
         cl, emax, _, _ = planning.track(p, pl, dejax.simulate.DEFAULT_DT)
         end = np.concatenate([np.asarray(pl.q[-1] - task.q_end), np.asarray(pl.qd[-1])])
-        stages.append(dict(w=w, success=res.success, it=res.iterations, wall=res.wall_time_s,
+        arrived = crossing.arrived(crossing.InputPath(theta, task, c, end))
+        stages.append(dict(w=w, success=res.success, arrived=arrived, it=res.iterations, wall=res.wall_time_s,
                            back=backwards_deg(pl), umin=float(pl.u.min()), umax=float(pl.u.max()),
                            track=emax, end=end, pl=pl))
-        print(f"w_monotone={w:g}: success={res.success} after {res.iterations} it ({res.wall_time_s:.0f} s), "
+        print(f"w_monotone={w:g}: arrived at q_end at rest={arrived}, stage success={res.success} after {res.iterations} it ({res.wall_time_s:.0f} s), "
               f"alpha backwards {stages[-1]['back']:.3f} deg, u {stages[-1]['umin']:.4f}..{stages[-1]['umax']:.4f} N,"
               f" closed-loop max |dq| {emax:.2e}", flush=True)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    lines = ["w_monotone  success  iterations  wall_s  alpha_backwards_deg  u_min_N  u_max_N  cl_max_err  "
+    lines = ["w_monotone  arrived  success  iterations  wall_s  alpha_backwards_deg  u_min_N  u_max_N  cl_max_err  "
              "end_err(qx,qy,alpha,qxd,qyd,alphad)"]
     for s in stages:
-        lines.append(f"{s['w']:10g}  {str(s['success']):7s}  {s['it']:10d}  {s['wall']:6.0f}  {s['back']:19.3f}  "
+        lines.append(f"{s['w']:10g}  {str(s['arrived']):7s}  {str(s['success']):7s}  {s['it']:10d}  {s['wall']:6.0f}  {s['back']:19.3f}  "
                      f"{s['umin']:7.4f}  {s['umax']:7.4f}  {s['track']:10.2e}  "
                      + " ".join(f"{x:.1e}" for x in s["end"]))
     out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
@@ -76,11 +78,13 @@ def main() -> None:
     for s in stages:
         t = np.asarray(s["pl"].t)
         ax[0].plot(t, np.degrees(np.asarray(s["pl"].q[:, 2])), label=f"w_monotone={s['w']:g} "
-                   f"(back {s['back']:.2f} deg, arrived {s['success']})")
-        ax[1].plot(t, np.asarray(s["pl"].u) / p.u_max)
+                   f"(back {s['back']:.2f} deg, arrived {s['arrived']})")
+        u = np.asarray(s["pl"].u) / p.u_max
+        line, = ax[1].plot(t, u[:, 0])
+        ax[1].plot(t, u[:, 1], color=line.get_color(), ls="--")
     ax[0].set_ylabel("alpha [deg]")
     ax[0].legend(fontsize=7)
-    ax[1].set_ylabel("u / u_max")
+    ax[1].set_ylabel("u / u_max (DEA 1 solid, DEA 2 dashed)")
     ax[1].set_xlabel("t [s]")
     fig.suptitle("Fig. 4 crossing planned in input space")
     fig.savefig(out.with_suffix(".png"), dpi=100)
