@@ -58,3 +58,40 @@ def sympy_gz_functions(p):
     gz = sp.lambdify((l1, l2, al), grads, "numpy")
     qf = sp.lambdify((l1, l2, al), [xy[0], xy[1], al], "numpy")
     return (lambda a, b, c: np.array(gz(a, b, c), dtype=float)), (lambda a, b, c: np.array(qf(a, b, c), dtype=float))
+
+
+def zero_dynamics_relative_residual(p, pl):
+    """max over samples of |J0ᵀ(M q̈ + D q̇ + G)| / (|J0| |M q̈ + D q̇ + G|) along a plan (eq. 6)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dejax import model, planning
+
+    def rel(q, qd, qdd):
+        f = model.mass_matrix(p) @ qdd + model.damping_matrix(p, q) @ qd + model.generalized_force(p, q)
+        j0 = planning.annihilator(p, q)
+        return jnp.abs(j0 @ f) / (jnp.linalg.norm(j0) * jnp.linalg.norm(f))
+
+    return float(jax.vmap(rel)(pl.q, pl.qd, pl.qdd).max())
+
+
+def input_error_by_finite_differences(p, pl, dt, every):
+    """max |u − u_plan| over every ``every``-th sample, with q̇, q̈ from 6th-order central differences of
+    the sampled q alone and ``u = (J Jᵀ)⁻¹ J (M q̈ + D q̇ + G)``, in NumPy."""
+    import jax.numpy as jnp
+
+    from dejax import model
+
+    q = np.asarray(pl.q)
+    c1 = np.array([-1 / 60, 3 / 20, -3 / 4, 0, 3 / 4, -3 / 20, 1 / 60]) / dt
+    c2 = np.array([1 / 90, -3 / 20, 3 / 2, -49 / 18, 3 / 2, -3 / 20, 1 / 90]) / dt**2
+    worst = 0.0
+    for k in range(3, len(q) - 3, every):
+        win = q[k - 3:k + 4]
+        qd, qdd = c1 @ win, c2 @ win
+        qk = jnp.array(q[k])
+        J = np.asarray(model.actuation_jacobian(p, qk))
+        f = (np.asarray(model.mass_matrix(p)) @ qdd + np.asarray(model.damping_matrix(p, qk)) @ qd
+             + np.asarray(model.generalized_force(p, qk)))
+        worst = max(worst, float(np.abs(np.linalg.solve(J @ J.T, J @ f) - np.asarray(pl.u[k])).max()))
+    return worst

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dejax import crossing, model, planning, simulate, workspace
+from dejax import crossing, planning, simulate, workspace
+from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
 DT = simulate.DEFAULT_DT
 THETA_FILE = pathlib.Path(__file__).with_name("fig4_crossing_theta.json")
@@ -66,24 +67,8 @@ def test_plan_is_dynamically_consistent(params, fig4):
     pl = crossing.plan(params, task, theta, cfg, DT)
     u_t = jax.vmap(lambda tk: crossing.inputs(params, task, theta, cfg, tk))(pl.t)
     assert float(jnp.abs(pl.u - u_t).max()) < 1e-9 * params.u_max
-
-    def rel(q, qd, qdd):
-        f = model.mass_matrix(params) @ qdd + model.damping_matrix(params, q) @ qd + model.generalized_force(params, q)
-        j0 = planning.annihilator(params, q)
-        return jnp.abs(j0 @ f) / (jnp.linalg.norm(j0) * jnp.linalg.norm(f))
-
-    assert float(jax.vmap(rel)(pl.q, pl.qd, pl.qdd).max()) < 1e-8
-    q = np.asarray(pl.q)
-    c1 = np.array([-1 / 60, 3 / 20, -3 / 4, 0, 3 / 4, -3 / 20, 1 / 60]) / DT
-    c2 = np.array([1 / 90, -3 / 20, 3 / 2, -49 / 18, 3 / 2, -3 / 20, 1 / 90]) / DT**2
-    for k in range(3, len(q) - 3, 251):
-        win = q[k - 3:k + 4]
-        qd, qdd = c1 @ win, c2 @ win
-        qk = jnp.array(q[k])
-        J = np.asarray(model.actuation_jacobian(params, qk))
-        f = (np.asarray(model.mass_matrix(params)) @ qdd + np.asarray(model.damping_matrix(params, qk)) @ qd
-             + np.asarray(model.generalized_force(params, qk)))
-        assert np.abs(np.linalg.solve(J @ J.T, J @ f) - np.asarray(pl.u[k])).max() < 1e-6 * params.u_max
+    assert zero_dynamics_relative_residual(params, pl) < 1e-8
+    assert input_error_by_finite_differences(params, pl, DT, 251) < 1e-6 * params.u_max
 
 
 def test_fig4_crossing_is_feasible_arrives_and_is_tracked(params, fig4):

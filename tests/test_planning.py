@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from dejax import control, io, model, planning, simulate, workspace
+from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
 DT = 1e-4
 
@@ -73,13 +74,7 @@ MOVES = {"paper": side_move, "band": band_move}
 def test_zero_dynamics_residual_along_plan(params, ws, par):
     # J0ᵀ(M q̈ + D q̇ + G) ≤ 1e-8 relative to |J0|·|M q̈ + D q̇ + G| at every sample.
     pl, *_ = MOVES[par](params, ws, -15.0, 1.0)
-
-    def rel(q, qd, qdd):
-        f = model.mass_matrix(params) @ qdd + model.damping_matrix(params, q) @ qd + model.generalized_force(params, q)
-        j0 = planning.annihilator(params, q)
-        return jnp.abs(j0 @ f) / (jnp.linalg.norm(j0) * jnp.linalg.norm(f))
-
-    assert float(jax.vmap(rel)(pl.q, pl.qd, pl.qdd).max()) < 1e-8
+    assert zero_dynamics_relative_residual(params, pl) < 1e-8
 
 
 @pytest.mark.parametrize("par", ["paper", "band"])
@@ -87,19 +82,7 @@ def test_input_recomputed_by_finite_differences(params, ws, par):
     # q̇, q̈ from 6th-order central differences of the sampled q(t); then
     # u = (J Jᵀ)⁻¹ J (M q̈ + D q̇ + G) independently; agreement to 1e-6 of û.
     pl, *_ = MOVES[par](params, ws, -15.0, 1.0)
-    q = np.asarray(pl.q)
-    c1 = np.array([-1 / 60, 3 / 20, -3 / 4, 0, 3 / 4, -3 / 20, 1 / 60]) / DT
-    c2 = np.array([1 / 90, -3 / 20, 3 / 2, -49 / 18, 3 / 2, -3 / 20, 1 / 90]) / DT**2
-    ks = np.arange(3, len(q) - 3, 97)
-    for k in ks:
-        win = q[k - 3:k + 4]
-        qd, qdd = c1 @ win, c2 @ win
-        J = np.asarray(model.actuation_jacobian(params, jnp.array(q[k])))
-        f = (np.asarray(model.mass_matrix(params)) @ qdd
-             + np.asarray(model.damping_matrix(params, jnp.array(q[k]))) @ qd
-             + np.asarray(model.generalized_force(params, jnp.array(q[k]))))
-        u = np.linalg.solve(J @ J.T, J @ f)
-        assert np.abs(u - np.asarray(pl.u[k])).max() < 1e-6 * params.u_max
+    assert input_error_by_finite_differences(params, pl, DT, 97) < 1e-6 * params.u_max
 
 
 @pytest.mark.parametrize("par", ["paper", "band"])
