@@ -336,7 +336,7 @@ def cmd_reproduce(args) -> int:
         ("one side: quintic -24.27 -> -15 deg", "quintic", (-24.27, -15.0), 1.0, 0.0, "side_quintic"),
         ("one side: sine 5 deg 1 Hz about -15", "sine", (5.0, 1.0), 2.0, -15.0, "side_sine"),
     ]
-    rows, crossed = [], None
+    rows, crossing_result = [], None
     for label, profile, (a, b), T, center, stem in cases:
         # The crossing of Fig. 4 also in input space (dejax.crossing), the one form that crosses.
         for par in ("band", "paper") + (("input",) if stem == "fig4" else ()):
@@ -352,10 +352,7 @@ def cmd_reproduce(args) -> int:
                                           title=f"{label}: input-space gradient descent")
             rows.append(_summary_row(f"{label} [{par}]", r, p))
             if par == "input":
-                from . import crossing
-
-                crossed = r if crossing.arrived(r.path) else None
-                end = r.path.end_error
+                crossing_result = r
     if not args.quiet:
         print(f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "
               "tracked by PFL (KP=100, KD=10). 'band' plans qy and alpha along the band's exact centreline "
@@ -367,16 +364,19 @@ def cmd_reproduce(args) -> int:
               "does not. Planned in task space, the crossings (Figs. 4-5) leave U in both: every zero "
               "dynamics is unstable near the straight pose for all u in U (README, 'Crossing the middle'). "
               "'input' plans the DEA inputs inside U and takes q from the forward dynamics:")
-        if crossed is not None:
-            a_deg = np.degrees(np.asarray(crossed.plan.q[:, 2]))
+        from . import crossing
+
+        path = crossing_result.path
+        if crossing.arrived(path):
+            a_deg = np.degrees(np.asarray(crossing_result.plan.q[:, 2]))
             back = float(-np.diff(a_deg)[np.diff(a_deg) < 0].sum())
             print(f"  it crosses (Fig. 4) and arrives at q_end at rest; alpha is not monotone (it moves "
                   f"back {back:.2f} deg in total).")
         else:
             print("  on Fig. 4 it crosses with u in U and is tracked, but does not arrive at q_end at rest "
-                  f"within tolerance: final error dq = {np.asarray(end[:3]).round(7).tolist()} (m, m, rad), "
-                  f"dq/dt = {np.asarray(end[3:]).round(6).tolist()}; the tolerances are "
-                  "1e-5 m, 1e-5 m, 1e-4 rad and 1e-4 m/s, 1e-4 m/s, 1e-3 rad/s.")
+                  f"within tolerance: final error dq = {np.asarray(path.end_error[:3]).round(7).tolist()} "
+                  f"(m, m, rad), dq/dt = {np.asarray(path.end_error[3:]).round(6).tolist()} against "
+                  f"{list(path.config.end_tol_q)} and {list(path.config.end_tol_v)}.")
         print(f"wrote the trajectories and figures to {out}")
     return 0
 
