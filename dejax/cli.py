@@ -155,7 +155,7 @@ def _summary_row(case, r, p) -> str:
     if r.parametrization == "input":
         from . import crossing
 
-        arrived = crossing.arrived(r.path)
+        arrived = crossing.arrived(r.path.end_error, r.path.config)
         ok, note = ok and arrived, f"  arrives at q_end at rest: {arrived}"
     v = (r.report.u_max / p.gamma) ** 0.5 if r.report.u_max > 0 else 0.0
     return (f"{case:44s} {str(ok):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
@@ -367,7 +367,7 @@ def cmd_reproduce(args) -> int:
         from . import crossing
 
         path = crossing_result.path
-        if crossing.arrived(path):
+        if crossing.arrived(path.end_error, path.config):
             a_deg = np.degrees(np.asarray(crossing_result.plan.q[:, 2]))
             back = float(-np.diff(a_deg)[np.diff(a_deg) < 0].sum())
             print(f"  it crosses (Fig. 4) and arrives at q_end at rest; alpha is not monotone (it moves "

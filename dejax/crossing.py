@@ -171,6 +171,16 @@ def rollout(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int
     return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)
 
 
+def end_error(task: Task, q: Array, qd: Array) -> Array:
+    """Final-state error ``[q(T) − q_end, q̇(T)]`` [m, m, rad, m/s, m/s, rad/s], f64[6]."""
+    return jnp.concatenate([q - task.q_end, qd])
+
+
+def end_tolerance(cfg: "CrossingConfig") -> Array:
+    """The arrival tolerances on ``end_error``, f64[6]."""
+    return jnp.concatenate([jnp.asarray(cfg.end_tol_q), jnp.asarray(cfg.end_tol_v)])
+
+
 class LossAux(NamedTuple):
     """Diagnostics of one loss evaluation: the terms, the final-state error, α's total backwards
     motion [deg] and success."""
@@ -194,8 +204,8 @@ def loss(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int) -
     overshoot = jnp.mean(over**2) / jnp.radians(0.1) ** 2
     monotone = jnp.mean(jax.nn.relu(-sgn * r.qd[:, 2]) ** 2) / 0.01**2
     total = settle + cfg.w_overshoot * overshoot + cfg.w_monotone * monotone + cfg.w_reg * jnp.sum(theta**2)
-    end = jnp.concatenate([r.q[-1] - task.q_end, r.qd[-1]])
-    tol = jnp.concatenate([jnp.asarray(cfg.end_tol_q), jnp.asarray(cfg.end_tol_v)])
+    end = end_error(task, r.q[-1], r.qd[-1])
+    tol = end_tolerance(cfg)
     back = jnp.degrees(jnp.sum(jax.nn.relu(-sgn * jnp.diff(r.q[:, 2]))))
     ok = (jnp.all(jnp.abs(end) <= tol) & (jnp.max(over) <= jnp.radians(cfg.overshoot_tol_deg))
           & (back <= cfg.backwards_tol_deg) & jnp.isfinite(total))
@@ -213,7 +223,7 @@ def _compiled(p: Params, cfg: CrossingConfig, steps: int):
     """Jitted ``(θ, opt state, task) ↦ (θ', state', loss, aux)``, cached per (config, steps)."""
     key = (cfg, steps)
     if key not in _COMPILED:
-        opt = getattr(optax, "adam")(cfg.learning_rate)
+        opt = optax.adam(cfg.learning_rate)
 
         def step(theta, state, task, pp):
             (val, aux), g = jax.value_and_grad(lambda th: loss(pp, task, th, cfg, steps), has_aux=True)(theta)
@@ -304,10 +314,9 @@ class InputPath(NamedTuple):
     end_error: np.ndarray
 
 
-def arrived(path: InputPath) -> bool:
-    """The plan ends at q_end at rest within the config's tolerances."""
-    tol = np.concatenate([np.asarray(path.config.end_tol_q), np.asarray(path.config.end_tol_v)])
-    return bool(np.all(np.abs(path.end_error) <= tol))
+def arrived(end_err: Array, cfg: CrossingConfig) -> bool:
+    """The plan ends at q_end at rest: ``|end_error| ≤ end_tolerance(cfg)`` elementwise."""
+    return bool(np.all(np.abs(np.asarray(end_err)) <= np.asarray(end_tolerance(cfg))))
 
 
 def crossing_task(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha_start: float, alpha_end: float,
@@ -334,6 +343,6 @@ def crossing_task(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha_star
     pl = plan(p, task, res.theta, cfg, dt)
     rep = planning.feasibility(p, pl)
     cl, emax, erms, u_ok = planning.track(p, pl, dt)
-    end = np.concatenate([np.asarray(pl.q[-1] - task.q_end), np.asarray(pl.qd[-1])])
+    end = np.asarray(end_error(task, pl.q[-1], pl.qd[-1]))
     return planning.TaskResult(pl, rep, planning.NO_HUMP, res.iterations, res.wall_time_s, "input",
                                InputPath(res.theta, task, cfg, end), cl, emax, erms, u_ok, res.history)

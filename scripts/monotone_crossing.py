@@ -52,8 +52,8 @@ def main() -> None:
             pathlib.Path(args.save_theta).write_text(json.dumps(np.asarray(theta).tolist()) + "\n")
         pl = crossing.plan(p, task, theta, c)
         cl, emax, _, _ = planning.track(p, pl, dejax.simulate.DEFAULT_DT)
-        end = np.concatenate([np.asarray(pl.q[-1] - task.q_end), np.asarray(pl.qd[-1])])
-        arrived = crossing.arrived(crossing.InputPath(theta, task, c, end))
+        end = np.asarray(crossing.end_error(task, pl.q[-1], pl.qd[-1]))
+        arrived = crossing.arrived(end, c)
         stages.append(dict(w=w, success=res.success, arrived=arrived, it=res.iterations, wall=res.wall_time_s,
                            back=backwards_deg(pl), umin=float(pl.u.min()), umax=float(pl.u.max()),
                            track=emax, end=end, pl=pl))

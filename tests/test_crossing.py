@@ -82,8 +82,7 @@ def test_fig4_crossing_is_feasible_arrives_and_is_tracked(params, fig4):
     assert bool(rep.feasible)
     a = np.degrees(np.asarray(pl.q[:, 2]))
     assert a[0] < -24 and a[-1] > 24 and a.max() < 24.27 + 0.1
-    end = np.concatenate([np.asarray(pl.q[-1] - task.q_end), np.asarray(pl.qd[-1])])
-    assert crossing.arrived(crossing.InputPath(np.asarray(theta), task, cfg, end))
+    assert crossing.arrived(crossing.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
     _, emax, _, u_ok = planning.track(params, pl, DT)
     assert emax < 1e-6 and u_ok
     # the refinement step (5e-4 s) and the plan step agree on the final state to 1e-8 (m, rad, /s)
