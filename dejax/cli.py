@@ -128,13 +128,15 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
     with _user_errors():
         if parametrization == "input":
-            if profile != "quintic" or method != "gradient":
-                raise UserError("--parametrization input plans rest-to-rest moves (--quintic) by gradient "
-                                "descent on the inputs; use it with --quintic and --method gradient")
+            if method != "gradient":
+                raise UserError("--parametrization input tunes the inputs by gradient descent; "
+                                "use it with --method gradient")
             from . import crossing
 
-            cfg = crossing.CrossingConfig() if max_iter is None else crossing.CrossingConfig(max_iter=max_iter)
-            return crossing.crossing_task(p, ws["q"], ws["stable"], a, b, duration, cfg, quiet=quiet)
+            cfg = crossing.default_config(profile, a if profile == "sine" else 0.0)
+            cfg = cfg if max_iter is None else cfg._replace(max_iter=max_iter)
+            return crossing.input_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration,
+                                       np.radians(center), cfg, quiet=quiet)
         if method == "gradient":
             if parametrization != "band":
                 raise UserError("--method gradient refines the band parametrization; "
@@ -148,15 +150,16 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
 
 
 def _summary_row(case, r, p) -> str:
-    """One row of the summary table; an input-space plan counts as feasible only if it also arrives."""
+    """One row of the summary table; an input-space plan counts as feasible only if it also reaches its
+    goal (at q_end at rest, or α near the sine)."""
     if bool(r.report.diverged):
         return f"{case:44s} {'False':>8s} {r.iterations:>5d}   zero dynamics diverged (qx blew up); no finite plan"
     ok, note = bool(r.report.feasible), ""
     if r.parametrization == "input":
         from . import crossing
 
-        arrived = crossing.arrived(r.path.end_error, r.path.config)
-        ok, note = ok and arrived, f"  arrives at q_end at rest: {arrived}"
+        met, note = crossing.goal_met(r.path)
+        ok, note = ok and met, "  " + note
     v = (r.report.u_max / p.gamma) ** 0.5 if r.report.u_max > 0 else 0.0
     return (f"{case:44s} {str(ok):>8s} {r.iterations:>5d} {r.tracking_max:>12.3e} "
             f"{float(r.report.u_min):>9.4f} {float(r.report.u_max):>9.4f} {float(v):>9.0f}{note}")
@@ -336,10 +339,10 @@ def cmd_reproduce(args) -> int:
         ("one side: quintic -24.27 -> -15 deg", "quintic", (-24.27, -15.0), 1.0, 0.0, "side_quintic"),
         ("one side: sine 5 deg 1 Hz about -15", "sine", (5.0, 1.0), 2.0, -15.0, "side_sine"),
     ]
-    rows, crossing_result = [], None
+    rows, input_results = [], {}
     for label, profile, (a, b), T, center, stem in cases:
-        # The crossing of Fig. 4 also in input space (dejax.crossing), the one form that crosses.
-        for par in ("band", "paper") + (("input",) if stem == "fig4" else ()):
+        # The crossings (Figs. 4-5) also in input space (dejax.crossing), the one form that crosses.
+        for par in ("band", "paper") + (("input",) if stem in ("fig4", "fig5") else ()):
             method = "gradient" if par == "input" else "random"
             r = _plan_task(p, ws, profile, a, b, T, center, max_iter=None if par == "input" else REPRODUCE_MAX_ITER,
                            seed=0, parametrization=par, method=method, quiet=args.quiet)
@@ -349,10 +352,10 @@ def cmd_reproduce(args) -> int:
             plots.plot_trajectory(r, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
             if r.history is not None:
                 plots.plot_refine_history(r.history, out / f"{stem}_{par}_loss.png",
-                                          title=f"{label}: input-space gradient descent")
+                                          title=f"{label}: input space, Adam then Levenberg-Marquardt")
             rows.append(_summary_row(f"{label} [{par}]", r, p))
             if par == "input":
-                crossing_result = r
+                input_results[label] = r
     if not args.quiet:
         print(f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "
               "tracked by PFL (KP=100, KD=10). 'band' plans qy and alpha along the band's exact centreline "
@@ -366,17 +369,18 @@ def cmd_reproduce(args) -> int:
               "'input' plans the DEA inputs inside U and takes q from the forward dynamics:")
         from . import crossing
 
-        path = crossing_result.path
-        if crossing.arrived(path.end_error, path.config):
-            a_deg = np.degrees(np.asarray(crossing_result.plan.q[:, 2]))
-            back = float(-np.diff(a_deg)[np.diff(a_deg) < 0].sum())
-            print(f"  it crosses (Fig. 4) and arrives at q_end at rest; alpha is not monotone (it moves "
-                  f"back {back:.2f} deg in total).")
-        else:
-            print("  on Fig. 4 it crosses with u in U and is tracked, but does not arrive at q_end at rest "
-                  f"within tolerance: final error dq = {np.asarray(path.end_error[:3]).round(7).tolist()} "
-                  f"(m, m, rad), dq/dt = {np.asarray(path.end_error[3:]).round(6).tolist()} against "
-                  f"{list(path.config.end_tol_q)} and {list(path.config.end_tol_v)}.")
+        for label, r in input_results.items():
+            met, note = crossing.goal_met(r.path)
+            extra = ""
+            if int(r.path.task.kind) == crossing.REST_TO_REST and met:
+                a_deg = np.degrees(np.asarray(r.plan.q[:, 2]))
+                back = float(-np.diff(a_deg)[np.diff(a_deg) < 0].sum())
+                extra = f"; alpha is not monotone (it moves back {back:.2f} deg in total)"
+            elif int(r.path.task.kind) == crossing.REST_TO_REST:
+                extra = (f"; final error dq = {np.asarray(r.path.end_error[:3]).round(7).tolist()} (m, m, rad), "
+                         f"dq/dt = {np.asarray(r.path.end_error[3:]).round(6).tolist()} against "
+                         f"{list(r.path.config.end_tol_q)} and {list(r.path.config.end_tol_v)}")
+            print(f"  {label}: u in U by construction, tracked to {r.tracking_max:.1e}; {note}{extra}.")
         print(f"wrote the trajectories and figures to {out}")
     return 0
 
@@ -453,10 +457,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="band (default): qy and alpha along the band's exact centreline, walked in qx; "
                          "paper: alpha planned, qy = P10(alpha) fitted over the equilibria; input: the DEA "
                          "inputs planned inside U and q from the forward dynamics (crosses the unstable "
-                         "middle; --quintic only)")
+                         "middle; --method gradient only)")
     pp.add_argument("--max-iter", type=int, default=None,
                     help="iterations: random humps (default 50), gradient steps (default 60) or, with "
-                         "--parametrization input, input-space steps (default 600)")
+                         "--parametrization input, input-space steps: Adam, then Levenberg-Marquardt (default 300)")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
     pp.add_argument("--quiet", action="store_true")

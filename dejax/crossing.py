@@ -7,25 +7,34 @@ kind crosses with u in U. Here the roles are reversed: the DEA inputs are
 planned, inside U *by construction*, and q(t) follows from the forward
 dynamics, eq. (1), so eq. (6) holds identically along the plan:
 
-    u_i(t) = (1 − e(t)) ū_i(t) + e(t) ρ û σ(Σ_k θ_ik φ_k(t)),   i = 1, 2,
+    u_i(t) = (1 − e(t)) ū_i(t) + e(t) ρ û σ(logit(ū_i(t) / (ρ û)) + Σ_k θ_ik φ_k(t)),   i = 1, 2,
 
 with ``ū`` the smoothstep blend from q_start's static input to q_end's (flat
 over each end ramp, so that the envelope hands over to exactly those), ``e``
 a smoothstep plateau envelope (0 at both ends, 1 inside; ramps of
-``ramp · T``), ``σ`` the logistic function, ``ρ = u_frac`` and ``φ_k``
-Gaussian bumps centred on ``K`` equally spaced times with the spacing as
-width. Each ``u_i`` is a convex combination of values in ``[0, û]``, so
-``u ∈ U`` for every θ. (A logistic, not ``sin²``: ``sin²`` has zero gradient
-at ``u = 0``, so an input that starts off would never switch on.)
+``ramp · T``; ``e ≡ 1`` for a sine, which starts and ends moving), ``σ`` the
+logistic function, ``ρ = u_frac`` and ``φ_k`` Gaussian bumps centred on
+``K`` equally spaced times with the spacing as width. Each ``u_i`` is a
+convex combination of values in ``[0, û]``, so ``u ∈ U`` for every θ. The
+logit offset makes θ = 0 the quasi-static plan ``u = ū``, so ``|θ|²``
+regularises towards it. (A logistic, not ``sin²``: ``sin²`` has zero
+gradient at ``u = 0``, so an input that starts off would never switch on.)
 
-θ is tuned by Adam (optax) through the RK4 rollout so that the robot arrives
-at q_end at rest: the loss is the mean squared scaled state error to
-``(q_end, 0)`` over the last ``settle · T`` of the move, plus a penalty on α
-overshooting α_end (so that α stays inside the workspace), plus an optional
-penalty on α moving backwards (``w_monotone``), plus a small ``|θ|²``. The
-initial guess is physical: the DEA that pulls towards q_end switches on
-(a bump to ≈ 0.76 û at 0.4 T) and the other one stays near zero; the
-optimizer discovers the braking pulse of the other DEA itself.
+Two kinds of task (``Task.kind``):
+
+* ``REST_TO_REST`` (Fig. 4): arrive at q_end at rest. The loss is the mean
+  squared scaled state error to ``(q_end, 0)`` over the last ``settle · T``,
+  plus a penalty on α overshooting α_end (so that α stays inside the
+  workspace), plus an optional penalty on α moving backwards
+  (``w_monotone``).
+* ``TRACK_SINE`` (Fig. 5): follow α(t) = center + amp·sin(2π·freq·t) from a
+  moving start; the loss is the mean squared ``(α − α_ref) / 0.1°``.
+
+Both add ``w_reg |θ|²``, and both are sums of squares (``residuals``). θ is
+tuned through the RK4 rollout first by Adam (optax), which finds the basin
+from a physical first guess (``initial_theta``), then by Levenberg–Marquardt
+on the residuals, which converges where Adam creeps: near the solution
+``cond(JᵀJ)`` is 1e8–1e10.
 
 The result is an ordinary ``planning.Plan`` (q, q̇, q̈ sampled at the
 closed loop's step, u by inverse dynamics, the actuated reference ``za*``),
@@ -59,7 +68,9 @@ class CrossingConfig(NamedTuple):
         u_frac: ρ, the largest planned input as a fraction of û (margin for feedback).
         dt: RK4 step [s] inside the loss (the result is re-planned at the closed loop's step).
         settle: final fraction of the duration over which the state must sit at (q_end, 0).
-        learning_rate, max_iter: Adam's step and the largest number of steps.
+        learning_rate: Adam's step.
+        adam_iter: the largest number of Adam steps (the first phase).
+        max_iter: the largest total number of steps; Levenberg–Marquardt takes those Adam left.
         w_overshoot: weight of the α-overshoot penalty (scale 0.1°).
         w_monotone: weight of the backwards-α penalty (scale 0.01 rad/s); 0 = off.
         w_reg: weight of ``|θ|²``.
@@ -68,6 +79,7 @@ class CrossingConfig(NamedTuple):
         overshoot_tol_deg: success: α overshoots α_end by at most this [deg].
         backwards_tol_deg: success: α moves backwards by at most this in total [deg]
             (infinite by default: monotonicity is not required).
+        track_tol_deg: success of a sine: ``|α − α_ref| ≤`` this at every sample [deg].
     """
 
     basis: int = 16
@@ -76,7 +88,8 @@ class CrossingConfig(NamedTuple):
     dt: float = 5e-4
     settle: float = 0.4
     learning_rate: float = 0.1
-    max_iter: int = 600
+    adam_iter: int = 150
+    max_iter: int = 300
     w_overshoot: float = 1.0
     w_monotone: float = 0.0
     w_reg: float = 1e-4
@@ -84,15 +97,40 @@ class CrossingConfig(NamedTuple):
     end_tol_v: tuple = (1e-4, 1e-4, 1e-3)
     overshoot_tol_deg: float = 0.1
     backwards_tol_deg: float = float("inf")
+    track_tol_deg: float = 0.25
+
+
+REST_TO_REST, TRACK_SINE = 0, 1
+"""``Task.kind``: arrive at q_end at rest, or follow α(t) = center + amp·sin(2π·freq·t)."""
+
+TRACK_SCALE = jnp.radians(0.1)
+"""Scale of the α tracking residual of a ``TRACK_SINE`` task [rad]."""
+
+
+def default_config(profile: str, amp: float = 0.0) -> CrossingConfig:
+    """The settings ``dejax plan`` and ``dejax reproduce`` use for a profile.
+
+    A rest-to-rest move (``"quintic"``) keeps the defaults. A sine of amplitude ``amp`` [rad]
+    gets 25 bumps instead of 16 (the Fig. 5 swing crosses the middle three times; with 16,
+    Adam + LM stalled 3.6° off the sine), 300 Adam steps of 400, and the tolerance
+    ``min(0.25°, 5 % of |amp|)``.
+    """
+    if profile == "sine":
+        return CrossingConfig(basis=25, adam_iter=300, max_iter=400,
+                              track_tol_deg=min(0.25, 0.05 * abs(float(np.degrees(amp)))))
+    return CrossingConfig()
 
 
 class Task(NamedTuple):
-    """One crossing task (a pytree of arrays).
+    """One input-space task (a pytree of arrays).
 
     Attributes:
-        q_start, q_end: equilibria to leave and reach, f64[3].
+        q_start, q_end: equilibria to leave and reach, f64[3] (a sine: q_end = q_start).
         u_start, u_end: their static inputs [N], f64[2].
         duration: T [s].
+        kind: ``REST_TO_REST`` or ``TRACK_SINE``.
+        qd_start: initial velocity [m/s, m/s, rad/s], f64[3] (zero for rest to rest).
+        amp, freq, center: the sine's amplitude [rad], frequency [Hz] and centre [rad].
     """
 
     q_start: Array
@@ -100,6 +138,16 @@ class Task(NamedTuple):
     u_start: Array
     u_end: Array
     duration: Array
+    kind: Array = jnp.asarray(REST_TO_REST)
+    qd_start: Array = jnp.zeros(3)
+    amp: Array = jnp.asarray(0.0)
+    freq: Array = jnp.asarray(0.0)
+    center: Array = jnp.asarray(0.0)
+
+
+def alpha_reference(task: Task, t: Array) -> Array:
+    """A ``TRACK_SINE`` task's α(t) = center + amp·sin(2π·freq·t) [rad]."""
+    return task.center + task.amp * jnp.sin(2.0 * jnp.pi * task.freq * t)
 
 
 def make_task(p: Params, q_start: Array, q_end: Array, duration: float) -> Task:
@@ -120,38 +168,110 @@ def make_task(p: Params, q_start: Array, q_end: Array, duration: float) -> Task:
     return Task(jnp.asarray(q_start, float), jnp.asarray(q_end, float), us[0], us[1], jnp.asarray(float(duration)))
 
 
+def make_sine_task(p: Params, q_start: Array, qd_start: Array, amp: float, freq: float, duration: float) -> Task:
+    """A ``TRACK_SINE`` task: follow α(t) = α_start + amp·sin(2π·freq·t) from ``(q_start, qd_start)``.
+
+    Raises:
+        planning.PlanningError: for a duration or frequency ≤ 0, or a start whose static input is outside U.
+    """
+    if not freq > 0:
+        raise planning.PlanningError(f"sine frequency {freq!r} must be > 0 Hz")
+    task = make_task(p, q_start, q_start, duration)
+    return task._replace(kind=jnp.asarray(TRACK_SINE), qd_start=jnp.asarray(qd_start, float),
+                         amp=jnp.asarray(float(amp)), freq=jnp.asarray(float(freq)), center=task.q_start[2])
+
+
+def sine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, amp: float, freq: float,
+              center: float, duration: float) -> Task:
+    """The ``TRACK_SINE`` task of a workspace: the band parametrization's start, moving along the band.
+
+    q_start is the centre equilibrium that ``planning.band_task`` starts its sine from; the
+    initial velocity is the pinned centreline's tangent there, scaled so that
+    ``α̇(0) = 2π·freq·amp``.
+
+    Raises:
+        planning.PlanningError: for bad arguments (as ``band_task``), or a band with no α slope there.
+    """
+    spec = planning.band_task(p, ws_q, ws_u, ws_stable, "sine", amp, freq, duration, center)
+    tangent = np.asarray(jax.jacfwd(lambda x: planning.pinned_centre(spec.band, spec.pins, x))(spec.x0))
+    if abs(tangent[2]) < 1e-9:
+        raise planning.PlanningError("the band has no alpha slope at the sine's start pose")
+    qd0 = tangent * (2.0 * np.pi * freq * amp) / tangent[2]
+    return make_sine_task(p, np.asarray(spec.q_end), qd0, amp, freq, duration)
+
+
 def _smoothstep(x: Array) -> Array:
     x = jnp.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 
-def inputs(p: Params, task: Task, theta: Array, cfg: CrossingConfig, t: Array) -> Array:
-    """The planned input u(t) [N], f64[2], at a time t [s] (in U for every θ, f64[2, K])."""
-    T = task.duration
-    s = t / T
+_EPS = 1e-4
+"""Floor of ``ū / (ρ û)`` inside the logit, so that a 0 V end pose has a finite offset."""
+
+
+def _basis(cfg: CrossingConfig, s: Array) -> Array:
+    """The Gaussian bumps ``φ_k(s)`` at normalised times s, f64[..., K]."""
     centres = jnp.linspace(0.0, 1.0, cfg.basis)
     width = 1.0 / (cfg.basis - 1)
-    phi = jnp.exp(-0.5 * ((s - centres) / width) ** 2)
+    return jnp.exp(-0.5 * ((s[..., None] - centres) / width) ** 2)
+
+
+def _static_blend(task: Task, cfg: CrossingConfig, s: Array) -> Array:
+    """ū(s) [N] at a normalised time s: u_start over the first ramp, u_end over the last one, a
+    smoothstep between, f64[2]."""
+    return task.u_start + (task.u_end - task.u_start) * _smoothstep((s - cfg.ramp) / (1.0 - 2.0 * cfg.ramp))
+
+
+def _offset(p: Params, task: Task, cfg: CrossingConfig, s: Array) -> Array:
+    """``logit(ū / (ρ û))``: with this offset θ = 0 plans exactly the static blend ū."""
+    x = jnp.clip(_static_blend(task, cfg, s) / (cfg.u_frac * p.u_max), _EPS, 1.0 - _EPS)
+    return jnp.log(x) - jnp.log1p(-x)
+
+
+def inputs(p: Params, task: Task, theta: Array, cfg: CrossingConfig, t: Array) -> Array:
+    """The planned input u(t) [N], f64[2], at a time t [s] (in U for every θ, f64[2, K])."""
+    s = t / task.duration
     env = _smoothstep(s / cfg.ramp) * _smoothstep((1.0 - s) / cfg.ramp)
-    # ū holds u_start over the first ramp and u_end over the last one.
-    base = task.u_start + (task.u_end - task.u_start) * _smoothstep((s - cfg.ramp) / (1.0 - 2.0 * cfg.ramp))
-    return (1.0 - env) * base + env * cfg.u_frac * p.u_max * jax.nn.sigmoid(theta @ phi)
+    env = jnp.where(task.kind == TRACK_SINE, 1.0, env)  # a swing starts and ends moving: no hand-over
+    w = _offset(p, task, cfg, s) + theta @ _basis(cfg, s)
+    return (1.0 - env) * _static_blend(task, cfg, s) + env * cfg.u_frac * p.u_max * jax.nn.sigmoid(w)
 
 
-def initial_theta(task: Task, cfg: CrossingConfig) -> Array:
-    """The physical first guess: the DEA pulling towards q_end switches on, the other stays low.
+def initial_theta(p: Params, task: Task, cfg: CrossingConfig) -> Array:
+    """The physical first guess: a DEA switches on to pull α out of a well, the other holds ū.
 
     Increasing α is pulled by DEA 2, decreasing α by DEA 1 (the default robot's geometry).
+    Rest to rest, the DEA pulling towards q_end rises from ``logit(ū)`` to ``PULL_PEAK`` at
+    0.4 T along a Gaussian of width 0.15 T. On a sine, DEA 1 pulls while α_ref climbs down
+    out of the upper well (α_ref above its centre and falling) and DEA 2 while it climbs out of
+    the lower one, with the weight ``(−d·ḋ)⁺ / max``, ``d = α_ref − centre``; falling into the
+    other well needs no pull. The profiles are fitted in the basis by least squares.
     """
-    centres = jnp.linspace(0.0, 1.0, cfg.basis)
-    pull = -3.0 + 4.2 * jnp.exp(-(((centres - 0.4) / 0.15) ** 2))
-    low = jnp.full(cfg.basis, -3.0)
+    s = jnp.linspace(0.0, 1.0, 8 * cfg.basis)
+    phi = _basis(cfg, s)
+    off = jax.vmap(lambda si: _offset(p, task, cfg, si))(s)
+    # rest to rest
     up = task.q_end[2] > task.q_start[2]
-    return jnp.stack([jnp.where(up, low, pull), jnp.where(up, pull, low)])
+    bump = jnp.exp(-(((s - 0.4) / 0.15) ** 2))
+    rest_w = jnp.stack([jnp.where(up, 0.0, 1.0) * bump, jnp.where(up, 1.0, 0.0) * bump])
+    # a sine
+    t = s * task.duration
+    d = alpha_reference(task, t) - task.center
+    dd = jax.vmap(jax.grad(lambda tk: alpha_reference(task, tk)))(t)
+    climb = jax.nn.relu(-d * dd)
+    climb = climb / jnp.maximum(jnp.max(climb), 1e-30)
+    sine_w = jnp.stack([climb * (d > 0), climb * (d < 0)])
+    weight = jnp.where(task.kind == REST_TO_REST, rest_w, sine_w)  # f64[2, S]
+    target = weight * (PULL_PEAK - off.T)
+    return jnp.linalg.lstsq(phi, target.T)[0].T
+
+
+PULL_PEAK = 1.4
+"""The first guess's peak logit of the pulling DEA (σ = 0.80, so u ≈ 0.78 û)."""
 
 
 def rollout(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int) -> simulate.Rollout:
-    """RK4 rollout of eq. (1) from q_start at rest under u(t), u evaluated at every stage time.
+    """RK4 rollout of eq. (1) from (q_start, qd_start) under u(t), u evaluated at every stage time.
 
     Returns:
         A ``simulate.Rollout`` on ``steps + 1`` samples; ``u`` is u(t) at the samples.
@@ -164,7 +284,7 @@ def rollout(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int
     def step(x, _):
         return simulate.rk4_step(f, x, dt), x
 
-    x0 = jnp.concatenate([task.q_start, jnp.zeros(3), jnp.zeros(1)])
+    x0 = jnp.concatenate([task.q_start, task.qd_start, jnp.zeros(1)])
     xN, xs = jax.lax.scan(jax.checkpoint(step), x0, None, length=steps)
     xs = jnp.concatenate([xs, xN[None]])
     u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
@@ -182,34 +302,54 @@ def end_tolerance(cfg: "CrossingConfig") -> Array:
 
 
 class LossAux(NamedTuple):
-    """Diagnostics of one loss evaluation: the terms, the final-state error, α's total backwards
-    motion [deg] and success."""
+    """Diagnostics of one loss evaluation: the terms (``settle`` is the α tracking term of a
+    sine), the final-state error, α's total backwards motion [deg], a sine's largest
+    ``|α − α_ref|`` [deg], and success."""
 
     settle: Array
     overshoot: Array
     monotone: Array
     end_error: Array
     backwards_deg: Array
+    track_deg: Array
     success: Array
 
 
-def loss(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int) -> tuple[Array, LossAux]:
-    """The input-space planner's loss (module docstring) and its diagnostics."""
+def residuals(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int) -> tuple[Array, LossAux]:
+    """The loss as a sum of squares, ``loss = |r|²`` (module docstring), and its diagnostics.
+
+    ``r`` stacks the scaled settle errors (weighted so that their squares average over the
+    window), the α overshoot and backwards motion per sample, and ``√w_reg θ``.
+    """
     r = rollout(p, task, theta, cfg, steps)
+    n = r.t.shape[0]
+    rest = (task.kind == REST_TO_REST).astype(float)
     w = (r.t >= (1.0 - cfg.settle) * task.duration).astype(float)
-    err = ((r.q - task.q_end) / _Q_SCALE) ** 2 + (r.qd / _V_SCALE) ** 2
-    settle = jnp.sum(w[:, None] * err) / jnp.sum(w)
+    err = jnp.concatenate([(r.q - task.q_end) / _Q_SCALE, r.qd / _V_SCALE], axis=1)
+    settle_r = rest * err * jnp.sqrt(w / jnp.sum(w))[:, None]
     sgn = jnp.sign(task.q_end[2] - task.q_start[2])
-    over = jax.nn.relu(sgn * (r.q[:, 2] - task.q_end[2]))
-    overshoot = jnp.mean(over**2) / jnp.radians(0.1) ** 2
-    monotone = jnp.mean(jax.nn.relu(-sgn * r.qd[:, 2]) ** 2) / 0.01**2
-    total = settle + cfg.w_overshoot * overshoot + cfg.w_monotone * monotone + cfg.w_reg * jnp.sum(theta**2)
+    over = rest * jax.nn.relu(sgn * (r.q[:, 2] - task.q_end[2]))
+    over_r = over / (jnp.radians(0.1) * jnp.sqrt(n))
+    mono_r = rest * jax.nn.relu(-sgn * r.qd[:, 2]) / (0.01 * jnp.sqrt(n))
+    track = (1.0 - rest) * (r.q[:, 2] - alpha_reference(task, r.t))
+    track_r = track / (TRACK_SCALE * jnp.sqrt(n))
+    res = jnp.concatenate([settle_r.ravel(), jnp.sqrt(cfg.w_overshoot) * over_r,
+                           jnp.sqrt(cfg.w_monotone) * mono_r, track_r, jnp.sqrt(cfg.w_reg) * theta.ravel()])
     end = end_error(task, r.q[-1], r.qd[-1])
-    tol = end_tolerance(cfg)
     back = jnp.degrees(jnp.sum(jax.nn.relu(-sgn * jnp.diff(r.q[:, 2]))))
-    ok = (jnp.all(jnp.abs(end) <= tol) & (jnp.max(over) <= jnp.radians(cfg.overshoot_tol_deg))
-          & (back <= cfg.backwards_tol_deg) & jnp.isfinite(total))
-    return total, LossAux(settle, overshoot, monotone, end, back, ok)
+    arrived_ok = (jnp.all(jnp.abs(end) <= end_tolerance(cfg)) & (jnp.max(over) <= jnp.radians(cfg.overshoot_tol_deg))
+                  & (back <= cfg.backwards_tol_deg))
+    tracked_ok = jnp.max(jnp.abs(track)) <= jnp.radians(cfg.track_tol_deg)
+    ok = jnp.where(rest > 0, arrived_ok, tracked_ok) & jnp.all(jnp.isfinite(res))
+    aux = LossAux(jnp.sum(settle_r**2) + jnp.sum(track_r**2), jnp.sum(over_r**2), jnp.sum(mono_r**2), end, back,
+                  jnp.degrees(jnp.max(jnp.abs(track))), ok)
+    return res, aux
+
+
+def loss(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int) -> tuple[Array, LossAux]:
+    """The input-space planner's loss ``|residuals|²`` and its diagnostics."""
+    res, aux = residuals(p, task, theta, cfg, steps)
+    return jnp.sum(res**2), aux
 
 
 def _steps(duration: float, dt: float) -> int:
@@ -220,7 +360,9 @@ _COMPILED: dict = {}
 
 
 def _compiled(p: Params, cfg: CrossingConfig, steps: int):
-    """Jitted ``(θ, opt state, task) ↦ (θ', state', loss, aux)``, cached per (config, steps)."""
+    """Jitted ``(θ, opt state, task) ↦ (θ', state', loss, aux)`` (an Adam step) and
+    ``(θ, task) ↦ (residuals, aux)`` and ``(θ, task) ↦ (∂residuals/∂θ, (residuals, aux))``,
+    cached per (config, steps)."""
     key = (cfg, steps)
     if key not in _COMPILED:
         opt = optax.adam(cfg.learning_rate)
@@ -231,9 +373,17 @@ def _compiled(p: Params, cfg: CrossingConfig, steps: int):
             upd, state = opt.update(g, state, theta)
             return optax.apply_updates(theta, upd), state, val, aux
 
-        _COMPILED[key] = (opt, jax.jit(step))
-    opt, step = _COMPILED[key]
-    return opt, lambda theta, state, task: step(theta, state, task, p)
+        def res(theta, task, pp):
+            return residuals(pp, task, theta, cfg, steps)
+
+        def with_res(theta, task, pp):
+            r, aux = res(theta, task, pp)
+            return r, (r, aux)
+
+        _COMPILED[key] = (opt, jax.jit(step), jax.jit(res), jax.jit(jax.jacfwd(with_res, has_aux=True)))
+    opt, step, res, jac = _COMPILED[key]
+    return (opt, lambda theta, state, task: step(theta, state, task, p), lambda theta, task: res(theta, task, p),
+            lambda theta, task: jac(theta, task, p))
 
 
 class CrossingResult(NamedTuple):
@@ -242,21 +392,37 @@ class CrossingResult(NamedTuple):
     Attributes:
         theta: input coefficients, f64[2, K].
         success: the refinement-step rollout ended at (q_end, 0) within tolerance without overshoot.
-        iterations: Adam steps taken.
-        history: ``{"loss", "settle", "overshoot"}`` per iteration, f64[iterations + 1].
+        iterations: optimiser steps taken (Adam steps, then Levenberg–Marquardt trial steps).
+        adam_iterations: how many of those were Adam steps.
+        history: ``{"loss", "settle", "overshoot"}`` per evaluated iterate, f64[iterations + 1].
         wall_time_s: wall time of the optimisation [s].
     """
 
     theta: np.ndarray
     success: bool
     iterations: int
+    adam_iterations: int
     history: dict
     wall_time_s: float
 
 
+LM_LAMBDA0 = 1e-2
+"""Levenberg–Marquardt's first damping, relative to ``diag(JᵀJ)``."""
+
+LM_LAMBDA_MAX = 1e10
+"""LM gives up (stalled) once its damping grows past this."""
+
+
 def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), theta0: Array | None = None,
              quiet: bool = True) -> CrossingResult:
-    """Tune the input coefficients with Adam, stopping at the first successful iterate.
+    """Tune the input coefficients: Adam, then Levenberg–Marquardt, stopping at the first success.
+
+    Adam (``cfg.adam_iter`` steps at most) finds the basin: from the first guess the
+    Gauss–Newton model is poor and LM alone stalls in a local minimum. The loss is a sum of
+    squares whose Jacobian is badly conditioned (``cond(JᵀJ)`` ≈ 1e8–1e10 near the solution:
+    the backbone's stiff axial mode against the slow swing), so Adam then creeps; LM's
+    Gauss–Newton steps (``J`` by forward mode, 2K tangents) finish in a few tens of steps
+    instead.
 
     Args:
         p: model parameters.
@@ -269,31 +435,61 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
         The best iterate (the first successful one, else the lowest loss).
     """
     steps = _steps(float(task.duration), cfg.dt)
-    opt, step = _compiled(p, cfg, steps)
-    theta = initial_theta(task, cfg) if theta0 is None else jnp.asarray(theta0, float)
+    opt, step, res_fn, jac_fn = _compiled(p, cfg, steps)
+    theta = initial_theta(p, task, cfg) if theta0 is None else jnp.asarray(theta0, float)
     state = opt.init(theta)
     hist = {"loss": [], "settle": [], "overshoot": []}
+
+    def record(val, aux):
+        for k, v in (("loss", val), ("settle", aux.settle), ("overshoot", aux.overshoot)):
+            hist[k].append(float(v))
+
     best = (np.inf, theta)
     bar = Progress(cfg.max_iter, "crossing (input space)", " it", quiet=quiet)
     t0 = time.perf_counter()
     success, it = False, 0
-    for it in range(cfg.max_iter + 1):
+    adam_iter = min(cfg.adam_iter, cfg.max_iter)
+    for it in range(adam_iter + 1):
         new, new_state, val, aux = step(theta, state, task)
         val = float(val)
-        for k, v in (("loss", val), ("settle", aux.settle), ("overshoot", aux.overshoot)):
-            hist[k].append(float(v))
+        record(val, aux)
         if np.isfinite(val) and val < best[0]:
             best = (val, theta)
         if bool(aux.success):
             best, success = (val, theta), True
             break
-        if it == cfg.max_iter:
+        if it == adam_iter:
             break
         theta, state = new, new_state
         bar.update(1, f"loss {val:.3g}")
+    adam_steps = it
+    if not success and cfg.max_iter > adam_steps:
+        # Levenberg–Marquardt from the best Adam iterate, on r(θ) with loss = |r|².
+        x = jnp.asarray(best[1])
+        jac, (r, aux) = jac_fn(x, task)
+        f, lam = float(r @ r), LM_LAMBDA0
+        while it < cfg.max_iter and lam <= LM_LAMBDA_MAX and np.isfinite(f):
+            jm = np.asarray(jac).reshape(r.shape[0], -1)
+            h, g = jm.T @ jm, jm.T @ np.asarray(r)
+            d = np.diag(h) + 1e-12 * np.max(np.diag(h))
+            dx = np.linalg.solve(h + lam * np.diag(d), -g).reshape(x.shape)
+            r_new, aux_new = res_fn(x + dx, task)
+            f_new = float(r_new @ r_new)
+            it += 1
+            record(f_new, aux_new)
+            bar.update(1, f"loss {min(f, f_new):.3g} (LM)")
+            if np.isfinite(f_new) and f_new < f:
+                x, f, lam = x + dx, f_new, max(lam / 3.0, 1e-12)
+                best = (f, x)
+                if bool(aux_new.success):
+                    success = True
+                    break
+                jac, (r, aux) = jac_fn(x, task)
+            else:
+                lam *= 4.0
     bar.update(cfg.max_iter - bar.done)
     bar.close()
-    return CrossingResult(np.asarray(best[1]), success, it, {k: np.asarray(v) for k, v in hist.items()},
+    return CrossingResult(np.asarray(best[1]), success, it, adam_steps, {k: np.asarray(v) for k, v in hist.items()},
                           time.perf_counter() - t0)
 
 
@@ -306,12 +502,15 @@ def plan(p: Params, task: Task, theta: Array, cfg: CrossingConfig = CrossingConf
 
 
 class InputPath(NamedTuple):
-    """What the ``input`` parametrization stores as its path: the coefficients and the task."""
+    """What the ``input`` parametrization stores as its path: the coefficients, the task and
+    how close the plan came to its goal: ``end_error`` (f64[6]) and, for a sine, ``track_deg``, the
+    largest ``|α − α_ref|`` [deg] (NaN rest to rest)."""
 
     theta: np.ndarray
     task: Task
     config: CrossingConfig
     end_error: np.ndarray
+    track_deg: float
 
 
 def arrived(end_err: Array, cfg: CrossingConfig) -> bool:
@@ -319,15 +518,27 @@ def arrived(end_err: Array, cfg: CrossingConfig) -> bool:
     return bool(np.all(np.abs(np.asarray(end_err)) <= np.asarray(end_tolerance(cfg))))
 
 
-def crossing_task(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha_start: float, alpha_end: float,
-                  duration: float, cfg: CrossingConfig = CrossingConfig(), dt: float = simulate.DEFAULT_DT,
-                  quiet: bool = True) -> planning.TaskResult:
-    """Plan a quintic-style move (rest to rest) in input space, then track it with PFL.
+def goal_met(path: InputPath) -> tuple[bool, str]:
+    """Whether an input-space plan reached its goal, and a one-line note saying which goal."""
+    if int(path.task.kind) == TRACK_SINE:
+        ok = path.track_deg <= path.config.track_tol_deg
+        return ok, (f"alpha within {path.config.track_tol_deg:g} deg of the sine: {ok} "
+                    f"(max |alpha - alpha_ref| = {path.track_deg:.3f} deg)")
+    ok = arrived(path.end_error, path.config)
+    return ok, f"arrives at q_end at rest: {ok}"
+
+
+def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+               b: float, duration: float, center: float = 0.0, cfg: CrossingConfig = CrossingConfig(),
+               dt: float = simulate.DEFAULT_DT, quiet: bool = True) -> planning.TaskResult:
+    """Plan a move in input space, then track it with PFL.
 
     Args:
         p: model parameters.
-        ws_q, ws_stable: the workspace's equilibria and stability flags.
-        alpha_start, alpha_end: requested angles [rad] (the nearest workspace equilibria are used).
+        ws_q, ws_u, ws_stable: the workspace's equilibria, inputs and stability flags.
+        profile: ``"quintic"``: rest to rest between the workspace equilibria nearest to
+            α = a and α = b [rad]; ``"sine"``: follow α = center + a·sin(2π·b·t) (a [rad],
+            b [Hz], center [rad]) from the band parametrization's start (``sine_task``).
         duration: T [s].
         cfg: settings.
         dt: step of the final plan and closed loop [s].
@@ -335,14 +546,23 @@ def crossing_task(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha_star
 
     Returns:
         A ``planning.TaskResult`` with ``parametrization = "input"``; ``path`` is an ``InputPath``.
+
+    Raises:
+        planning.PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
     """
-    q_start = planning.nearest_equilibrium(ws_q, ws_stable, alpha_start)
-    q_end = planning.nearest_equilibrium(ws_q, ws_stable, alpha_end)
-    task = make_task(p, q_start, q_end, duration)
+    if profile == "quintic":
+        task = make_task(p, planning.nearest_equilibrium(ws_q, ws_stable, a),
+                         planning.nearest_equilibrium(ws_q, ws_stable, b), duration)
+    elif profile == "sine":
+        task = sine_task(p, ws_q, ws_u, ws_stable, a, b, center, duration)
+    else:
+        raise planning.PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
     res = optimise(p, task, cfg, quiet=quiet)
     pl = plan(p, task, res.theta, cfg, dt)
     rep = planning.feasibility(p, pl)
     cl, emax, erms, u_ok = planning.track(p, pl, dt)
     end = np.asarray(end_error(task, pl.q[-1], pl.qd[-1]))
+    track_deg = (float(np.degrees(np.abs(np.asarray(pl.q[:, 2] - alpha_reference(task, pl.t))).max()))
+                 if profile == "sine" else float("nan"))
     return planning.TaskResult(pl, rep, planning.NO_HUMP, res.iterations, res.wall_time_s, "input",
-                               InputPath(res.theta, task, cfg, end), cl, emax, erms, u_ok, res.history)
+                               InputPath(res.theta, task, cfg, end, track_deg), cl, emax, erms, u_ok, res.history)

@@ -179,9 +179,15 @@ def _write_path(g, parametrization: str, path) -> dict:
     if parametrization == "input":
         g["input_coefficients"] = np.asarray(path.theta)
         g["input_coefficients"].attrs["basis"] = (
-            "u_i(t) = (1-e) ubar_i + e u_frac u_max sigmoid(sum_k theta_ik phi_k(t)); dejax.crossing")
+            "u_i(t) = (1-e) ubar_i + e u_frac u_max sigmoid(logit(ubar_i / (u_frac u_max)) + "
+            "sum_k theta_ik phi_k(t)); dejax.crossing")
         g["input_coefficients"].attrs["config"] = json.dumps(path.config._asdict())
-        return {"end_error": [float(x) for x in path.end_error]}
+        g["input_coefficients"].attrs["task"] = json.dumps(
+            {k: np.asarray(v).tolist() for k, v in path.task._asdict().items()})
+        info = {"end_error": [float(x) for x in path.end_error]}
+        if np.isfinite(path.track_deg):
+            info["alpha_track_error_deg"] = float(path.track_deg)
+        return info
     if parametrization == "paper":
         g["qy_fit_chebyshev"] = np.asarray(path.coeffs)
         g["qy_fit_chebyshev"].attrs["alpha_range_rad"] = [float(path.lo), float(path.hi)]

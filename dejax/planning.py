@@ -549,7 +549,8 @@ def pin_band(band: Band, points: np.ndarray, width: float) -> Pins:
     return Pins(jnp.asarray(x), jnp.asarray(np.linalg.solve(phi, delta)), jnp.asarray(width))
 
 
-def _pinned(band: Band, pins: Pins, x: Array) -> Array:
+def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
+    """The pinned centreline point ``centre(x) + Δ(x)`` at station x [m], f64[3]."""
     phi = jnp.exp(-(((x - pins.stations) / pins.width) ** 2))
     return band_centre(band, x) + phi @ pins.weights
 
@@ -572,10 +573,10 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
         steps: see ``plan_zero_dynamics``.
     """
     def qy_fn(t):
-        return _pinned(band, pins, station_fn(t))[1] + qy_hump(t)
+        return pinned_centre(band, pins, station_fn(t))[1] + qy_hump(t)
 
     def alpha_fn(t):
-        return _pinned(band, pins, station_fn(t))[2]
+        return pinned_centre(band, pins, station_fn(t))[2]
 
     return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0, steps)
 

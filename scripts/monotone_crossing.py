@@ -35,6 +35,8 @@ def main() -> None:
     ap.add_argument("--out", default="data/monotone_crossing")
     ap.add_argument("--weights", type=float, nargs="+", default=[1.0, 10.0, 100.0, 1000.0, 10000.0])
     ap.add_argument("--iters", type=int, default=300, help="Adam steps per continuation stage")
+    ap.add_argument("--lm-iters", type=int, default=40,
+                    help="Levenberg-Marquardt trial steps after them, per continuation stage")
     ap.add_argument("--backwards-tol", type=float, default=0.01,
                     help="a continuation stage succeeds when alpha moves backwards by at most this [deg]")
     ap.add_argument("--save-theta", help="write the first stage's coefficients (JSON) here")
@@ -44,7 +46,8 @@ def main() -> None:
     cfg = crossing.CrossingConfig()
     stages, theta = [], None
     for w in [0.0] + list(args.weights):
-        c = cfg if w == 0.0 else cfg._replace(w_monotone=w, learning_rate=0.03, max_iter=args.iters,
+        c = cfg if w == 0.0 else cfg._replace(w_monotone=w, learning_rate=0.03, adam_iter=args.iters,
+                                              max_iter=args.iters + args.lm_iters,
                                               backwards_tol_deg=args.backwards_tol)
         res = crossing.optimise(p, task, c, theta0=theta, quiet=False)
         theta = res.theta

@@ -112,9 +112,8 @@ def test_plan_end_to_end(tmp_path, small_workspace):
     (["--quintic", "-24", "40", "--duration", "1"], "outside the workspace's range"),
     (["--quintic", "-24", "-15", "--duration", "1", "--method", "annealing"], "invalid choice"),
     (["--sine", "2", "0", "--duration", "1"], "frequency"),
-    (["--sine", "2", "1", "--duration", "1", "--parametrization", "input"], "rest-to-rest moves (--quintic)"),
     (["--quintic", "-24", "24", "--duration", "1", "--parametrization", "input", "--method", "random"],
-     "rest-to-rest moves (--quintic)"),
+     "use it with --method gradient"),
 ])
 def test_plan_bad_input(tmp_path, small_workspace, extra, message):
     out = tmp_path / "t.h5"
@@ -123,17 +122,24 @@ def test_plan_bad_input(tmp_path, small_workspace, extra, message):
     assert "Traceback" not in r.stderr and not out.exists() and not io.partial_path(out).exists()
 
 
-def test_plan_input_parametrization_end_to_end(tmp_path, small_workspace):
+@pytest.mark.parametrize("profile, report_key", [
+    (["--quintic", "-24.27", "24.27", "--duration", "0.5"], "end_error"),
+    (["--sine", "5", "1", "--center", "-15", "--duration", "0.5"], "alpha_track_error_deg"),
+])
+def test_plan_input_parametrization_end_to_end(tmp_path, small_workspace, profile, report_key):
     # Two Adam steps only (this checks the file and figures, not convergence: tests/test_crossing.py does).
     out = tmp_path / "cross.h5"
-    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), "--quintic", "-24.27", "24.27",
-            "--duration", "0.5", "--parametrization", "input", "--max-iter", "2", "--quiet")
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), *profile, "--parametrization", "input",
+            "--max-iter", "2", "--quiet")
     assert r.returncode == 0, r.stderr
     import h5py
     with h5py.File(out, "r") as f:
         assert f.attrs["parametrization"] == "input" and f.attrs["method"] == "gradient"
-        assert f["planned/input_coefficients"].shape == (2, 16)
-        assert len(json.loads(f.attrs["report"])["end_error"]) == 6
+        k = f["planned/input_coefficients"].shape[1]
+        assert f["planned/input_coefficients"].shape == (2, k) and k in (16, 25)
+        assert report_key in json.loads(f.attrs["report"])
+        task = json.loads(f["planned/input_coefficients"].attrs["task"])
+        assert task["kind"] == (1 if "--sine" in profile else 0)
         assert (f["planned/u"][:] >= 0).all() and (f["planned/u"][:] <= dejax.Params().u_max).all()
     assert out.with_name("cross_loss.png").stat().st_size > 10_000
 

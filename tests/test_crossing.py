@@ -107,16 +107,38 @@ def test_loss_gradient_matches_central_differences(params, fig4):
         assert abs(float(jnp.vdot(g, d)) - float(fd)) <= 1e-5 * abs(float(fd))
 
 
-def test_optimiser_recovers_a_perturbed_solution(params, fig4):
-    # From the stored θ with the braking DEA's coefficients shifted by +0.5 (the plan misses q_end),
-    # Adam gets back to a successful plan.
+def test_levenberg_marquardt_recovers_a_perturbed_solution(params, fig4):
+    # From the stored θ with DEA 1's coefficients shifted by +0.2 (the plan then misses q_end by
+    # 6.8e-4 rad, loss 950), the Levenberg–Marquardt phase alone (no Adam steps) gets back to a
+    # successful plan (11 steps when this test was written).
     task, theta = fig4
-    cfg = crossing.CrossingConfig(learning_rate=0.03, max_iter=200)
-    start = theta.at[0].add(0.5)
+    cfg = crossing.CrossingConfig(adam_iter=0, max_iter=40)
+    start = theta.at[0].add(0.2)
     steps = int(round(2.0 / cfg.dt))
     assert not bool(crossing.loss(params, task, start, cfg, steps)[1].success)
     res = crossing.optimise(params, task, cfg, theta0=start)
-    assert res.success and res.iterations > 0
+    assert res.success and res.adam_iterations == 0 and 0 < res.iterations <= 40
+    assert res.history["loss"][-1] < res.history["loss"][0]
+
+
+def test_residuals_are_the_loss_and_the_sine_term(params, fig4):
+    # loss = |residuals|² exactly; on a TRACK_SINE task the only state term is (α − α_ref)/0.1°,
+    # checked against a rollout and the sine evaluated here.
+    task, theta = fig4
+    cfg = crossing.CrossingConfig()
+    steps = 800
+    r, aux = crossing.residuals(params, task, theta, cfg, steps)
+    assert abs(float(jnp.sum(r**2)) - float(crossing.loss(params, task, theta, cfg, steps)[0])) < 1e-12 * float(jnp.sum(r**2))
+    sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    rs, aux_s = crossing.residuals(params, sine, theta, cfg, steps)
+    ro = crossing.rollout(params, sine, theta, cfg, steps)
+    t = np.asarray(ro.t)
+    ref = float(sine.q_start[2]) + 0.1 * np.sin(np.pi * t)
+    want = (np.asarray(ro.q[:, 2]) - ref) / np.radians(0.1) / np.sqrt(len(t))
+    reg = np.sqrt(cfg.w_reg) * np.asarray(theta).ravel()
+    assert np.allclose(np.asarray(rs), np.concatenate([np.zeros(len(rs) - len(want) - reg.size), want, reg]),
+                       rtol=1e-12, atol=1e-12)
+    assert abs(float(aux_s.track_deg) - np.degrees(np.abs(np.asarray(ro.q[:, 2]) - ref).max())) < 1e-9
 
 
 def test_make_task_rejects_bad_input(params):
@@ -126,3 +148,5 @@ def test_make_task_rejects_bad_input(params):
     straight_far = jnp.array([0.0, params.Lb * 0.97, 0.0])  # static input far outside U
     with pytest.raises(planning.PlanningError, match="outside"):
         crossing.make_task(params, straight_far, q, 1.0)
+    with pytest.raises(planning.PlanningError, match="frequency"):
+        crossing.make_sine_task(params, q, jnp.zeros(3), 0.1, 0.0, 1.0)

@@ -154,7 +154,7 @@ def test_band_centreline_is_exact_statics_and_interpolated(params, ws):
         u = np.asarray(model.static_input(params, jnp.array(qq)))
         assert (u > 0).all() and (u < params.u_max).all()
     for qq in (qs, qe):
-        assert np.abs(np.asarray(planning._pinned(band, pins, jnp.array(qq[0]))) - qq)[1:].max() < 1e-12
+        assert np.abs(np.asarray(planning.pinned_centre(band, pins, jnp.array(qq[0]))) - qq)[1:].max() < 1e-12
 
 
 def test_band_beats_paper_where_the_qy_fit_fails(params, ws):
