@@ -198,6 +198,40 @@ def _write_path(g, parametrization: str, path) -> dict:
     return {"band_interp_error_m": float(path.interp_error), "band_static_margin_N": float(path.margin)}
 
 
+def input_plan_of_dicts(task: dict, theta, config: dict) -> tuple:
+    """An input-space plan from its JSON-able parts (as ``write_trajectory`` stores them).
+
+    Returns:
+        ``(crossing.Task, θ f64[2, K], crossing.CrossingConfig)``, ready for ``crossing.plan``.
+    """
+    import jax.numpy as jnp
+
+    from . import crossing
+
+    t = crossing.Task(**{k: jnp.asarray(v, float) for k, v in task.items()})
+    cfg = {k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()}
+    return t._replace(kind=jnp.asarray(int(task["kind"]))), np.asarray(theta, float), crossing.CrossingConfig(**cfg)
+
+
+def read_input_plan(path: str | os.PathLike) -> tuple:
+    """Read back the input-space plan of a trajectory file (``--parametrization input``).
+
+    Returns:
+        ``(crossing.Task, θ f64[2, K], crossing.CrossingConfig)``; ``crossing.plan`` of them
+        re-creates the stored trajectory.
+
+    Raises:
+        FileError: missing or unreadable, or not an input-space plan.
+    """
+    path = pathlib.Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            d = f["planned/input_coefficients"]
+            return input_plan_of_dicts(json.loads(d.attrs["task"]), d[()], json.loads(d.attrs["config"]))
+    except (OSError, KeyError) as exc:
+        raise FileError(f"{str(path)!r} holds no readable input-space plan ({exc})") from None
+
+
 def _write_result(f, params: Params, result, method: str) -> None:
     """One planned and tracked trajectory into an HDF5 group (design.md §4 layout)."""
     from .model import voltage_from_input

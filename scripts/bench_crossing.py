@@ -53,7 +53,7 @@ def main() -> None:
              f"error < {THRESHOLD:g}, and the plan's goal met",
              f"{'class':14s} {'task':34s} {'ok':>5s} {'goal':>5s} {'iter':>5s} {'wall s':>7s} {'u min':>8s} "
              f"{'u max':>8s} {'cl err':>8s}  goal detail"]
-    results = []
+    results, curves = [], []
     for r in rows:
         profile, a, b, T, c = parse(r["task"])
         cfg = crossing.default_config(profile, np.radians(a) if profile == "sine" else 0.0)
@@ -65,6 +65,10 @@ def main() -> None:
         results.append(dict(cls=r["class"], task=r["task"], ok=ok, goal=met, iterations=res.iterations,
                             wall_s=res.wall_time_s, u_min=float(res.report.u_min), u_max=float(res.report.u_max),
                             tracking_max=res.tracking_max, note=note))
+        t = np.asarray(res.plan.t)
+        curves.append((t, np.degrees(np.asarray(res.plan.q[:, 2])),
+                       np.degrees(np.asarray(crossing.alpha_reference(res.path.task, res.plan.t)))
+                       if profile == "sine" else None, np.asarray(res.plan.u) / p.u_max))
         lines.append(f"{r['class']:14s} {r['task']:34s} {str(ok):>5s} {str(met):>5s} {res.iterations:5d} "
                      f"{res.wall_time_s:7.1f} {float(res.report.u_min):8.4f} {float(res.report.u_max):8.4f} "
                      f"{res.tracking_max:8.1e}  {note}")
@@ -76,8 +80,46 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
     out.with_suffix(".json").write_text(json.dumps(results, indent=1) + "\n")
+    figure(results, curves, out.with_suffix(".png"))
     print("\n".join(lines[:2] + lines[-1:]))
-    print(f"wrote {out.with_suffix('.txt')} and {out.with_suffix('.json')}")
+    print(f"wrote {out.with_suffix('.txt')}, {out.with_suffix('.json')} and {out.with_suffix('.png')}")
+
+
+def figure(results: list, curves: list, path: pathlib.Path) -> None:
+    """α(t) of every task (with the requested sine dashed) and u/û beneath it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(results)
+    cols = 2
+    rows = (n + cols - 1) // cols
+    fig, axs = plt.subplots(2 * rows, cols, figsize=(11, 2.6 * rows), squeeze=False,
+                            gridspec_kw={"height_ratios": [2, 1] * rows})
+    for k, (res, (t, a, ref, u)) in enumerate(zip(results, curves)):
+        ax, au = axs[2 * (k // cols), k % cols], axs[2 * (k // cols) + 1, k % cols]
+        ax.plot(t, a, label="alpha planned")
+        if ref is not None:
+            ax.plot(t, ref, "k--", lw=0.8, label="requested sine")
+        ax.set_title(f"{res['task']}: {'solved' if res['ok'] else 'not solved'}", fontsize=8)
+        ax.set_ylabel("alpha [deg]", fontsize=7)
+        au.plot(t, u[:, 0], lw=0.8, label="u1/u_max")
+        au.plot(t, u[:, 1], lw=0.8, label="u2/u_max")
+        au.set_ylim(-0.05, 1.05)
+        au.set_xlabel("t [s]", fontsize=7)
+        for a_ in (ax, au):
+            a_.tick_params(labelsize=7)
+            a_.grid(True, alpha=0.3)
+    for k in range(n, rows * cols):
+        axs[2 * (k // cols), k % cols].axis("off")
+        axs[2 * (k // cols) + 1, k % cols].axis("off")
+    axs[0, 0].legend(fontsize=6)
+    axs[1, 0].legend(fontsize=6)
+    fig.suptitle("input-space plans of the tasks no task-space method made feasible", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

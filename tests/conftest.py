@@ -1,9 +1,27 @@
-"""Shared fixtures. float64 is on as soon as dejax is imported."""
+"""Shared fixtures. float64 is on as soon as dejax is imported.
 
-import numpy as np
-import pytest
+The test session shares one persistent XLA compilation cache (a fresh temporary
+directory, also handed to the CLI subprocesses through JAX_COMPILATION_CACHE_DIR),
+so a function compiled by one test or subprocess is not compiled again by the next:
+this keeps CI within its time budget. It never outlives the session.
+"""
 
-import dejax
+import atexit
+import os
+import shutil
+import tempfile
+
+_CACHE = tempfile.mkdtemp(prefix="dejax-test-xla-cache-")
+atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import dejax  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", _CACHE)
 
 
 @pytest.fixture(scope="session")

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import dejax
@@ -122,12 +123,11 @@ def test_plan_bad_input(tmp_path, small_workspace, extra, message):
     assert "Traceback" not in r.stderr and not out.exists() and not io.partial_path(out).exists()
 
 
-@pytest.mark.parametrize("profile, report_key", [
-    (["--quintic", "-24.27", "24.27", "--duration", "0.5"], "end_error"),
-    (["--sine", "5", "1", "--center", "-15", "--duration", "0.5"], "alpha_track_error_deg"),
-])
-def test_plan_input_parametrization_end_to_end(tmp_path, small_workspace, profile, report_key):
-    # Two Adam steps only (this checks the file and figures, not convergence: tests/test_crossing.py does).
+def test_plan_input_parametrization_end_to_end(tmp_path, small_workspace):
+    # A sine (the path with the most set-up: the band's start and tangent), two Adam steps only:
+    # this checks the file, the figures and the read-back, not convergence (tests/test_crossing.py
+    # does, on both kinds of task).
+    profile, report_key = ["--sine", "5", "1", "--center", "-15", "--duration", "0.5"], "alpha_track_error_deg"
     out = tmp_path / "cross.h5"
     r = run("plan", "--workspace", str(small_workspace), "--out", str(out), *profile, "--parametrization", "input",
             "--max-iter", "2", "--quiet")
@@ -135,13 +135,18 @@ def test_plan_input_parametrization_end_to_end(tmp_path, small_workspace, profil
     import h5py
     with h5py.File(out, "r") as f:
         assert f.attrs["parametrization"] == "input" and f.attrs["method"] == "gradient"
-        k = f["planned/input_coefficients"].shape[1]
-        assert f["planned/input_coefficients"].shape == (2, k) and k in (16, 25)
+        assert f["planned/input_coefficients"].shape == (2, 25)
         assert report_key in json.loads(f.attrs["report"])
-        task = json.loads(f["planned/input_coefficients"].attrs["task"])
-        assert task["kind"] == (1 if "--sine" in profile else 0)
         assert (f["planned/u"][:] >= 0).all() and (f["planned/u"][:] <= dejax.Params().u_max).all()
+        stored_q = f["planned/q"][:]
     assert out.with_name("cross_loss.png").stat().st_size > 10_000
+    # the stored plan reads back and re-plans to the same trajectory
+    from dejax import crossing
+
+    task, theta, cfg = io.read_input_plan(out)
+    assert int(task.kind) == crossing.TRACK_SINE and theta.shape == (2, 25)
+    pl = crossing.plan(dejax.Params(), task, theta, cfg)
+    assert np.abs(np.asarray(pl.q) - stored_q).max() < 1e-12
 
 
 def test_plan_batch_end_to_end(tmp_path, small_workspace):

@@ -1,10 +1,11 @@
 """The input-space crossing planner (dejax.crossing): inputs in U, rollout vs SciPy, plan consistency,
 the Fig. 4 crossing and its optimiser.
 
-The Fig. 4 solution θ in ``tests/fig4_crossing_theta.json`` was found by
-``crossing.optimise`` from ``initial_theta`` with the default config (the
-same run as ``dejax reproduce``); storing it keeps CI short, and the last
-test re-finds it from a perturbed start.
+The Fig. 4 solution θ in ``tests/fig4_crossing_theta.json`` (between the exact
+0 V poses) was found by ``crossing.optimise`` from ``initial_theta`` with the
+default config: stage 0 of ``python scripts/monotone_crossing.py --save-theta
+tests/fig4_crossing_theta.json``. Storing it keeps CI short; one test recovers
+it from a perturbed start with Levenberg–Marquardt alone.
 """
 
 import json
@@ -89,6 +90,33 @@ def test_fig4_crossing_is_feasible_arrives_and_is_tracked(params, fig4):
     coarse = crossing.rollout(params, task, theta, cfg, int(round(2.0 / cfg.dt)))
     assert np.abs(np.asarray(coarse.q[-1] - pl.q[-1])).max() < 1e-8
     assert np.abs(np.asarray(coarse.qd[-1] - pl.qd[-1])).max() < 1e-8
+
+
+REPRODUCE_FILE = pathlib.Path(__file__).with_name("reproduce_input_plans.json")
+
+
+@pytest.mark.parametrize("case", ["fig4", "fig5"])
+def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(params, case):
+    # The two input-space rows of `dejax reproduce` (tasks, θ and configs as its fig4_input.h5 and
+    # fig5_input.h5 store them; copied into tests/reproduce_input_plans.json), re-planned at 1e-4 s:
+    # u in U at every sample; Fig. 4 arrives at q_end at rest (−24.25° → +24.24°); Fig. 5 keeps α
+    # within 0.25° of 24° sin(πt) (0.233° measured); the PFL closed loop (saturation on) tracks each
+    # to < 1e-8 (m, rad; measured 1.9e-10 and 2.2e-9).
+    from dejax import io
+
+    d = json.loads(REPRODUCE_FILE.read_text())[case]
+    task, theta, cfg = io.input_plan_of_dicts(d["task"], d["theta"], d["config"])
+    pl = crossing.plan(params, task, jnp.asarray(theta), cfg, DT)
+    assert bool(planning.feasibility(params, pl).feasible)
+    a = np.degrees(np.asarray(pl.q[:, 2]))
+    if case == "fig4":
+        assert a[0] < -24 and a[-1] > 24
+        assert crossing.arrived(crossing.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
+    else:
+        ref = np.degrees(np.asarray(crossing.alpha_reference(task, pl.t)))
+        assert a.max() > 23.5 and a.min() < -23.5 and np.abs(a - ref).max() <= cfg.track_tol_deg == 0.25
+    _, emax, _, u_ok = planning.track(params, pl, DT)
+    assert emax < 1e-8 and u_ok
 
 
 def test_loss_gradient_matches_central_differences(params, fig4):
