@@ -373,8 +373,8 @@ def cmd_reproduce(args) -> int:
             met, note = crossing.goal_met(r.path)
             extra = ""
             if int(r.path.task.kind) == crossing.REST_TO_REST and met:
-                a_deg = np.degrees(np.asarray(r.plan.q[:, 2]))
-                back = float(-np.diff(a_deg)[np.diff(a_deg) < 0].sum())
+                up = float(np.sign(float(r.path.task.q_end[2] - r.path.task.q_start[2])))
+                back = float(crossing.backwards_deg(r.plan.q[:, 2], up))
                 extra = f"; alpha is not monotone (it moves back {back:.2f} deg in total)"
             elif int(r.path.task.kind) == crossing.REST_TO_REST:
                 extra = (f"; final error dq = {np.asarray(r.path.end_error[:3]).round(7).tolist()} (m, m, rad), "

@@ -291,6 +291,11 @@ def rollout(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int
     return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)
 
 
+def backwards_deg(alpha: Array, direction: Array) -> Array:
+    """How far α [rad], f64[N], moves against ``direction`` (±1) in total [deg]."""
+    return jnp.degrees(jnp.sum(jax.nn.relu(-direction * jnp.diff(alpha))))
+
+
 def end_error(task: Task, q: Array, qd: Array) -> Array:
     """Final-state error ``[q(T) − q_end, q̇(T)]`` [m, m, rad, m/s, m/s, rad/s], f64[6]."""
     return jnp.concatenate([q - task.q_end, qd])
@@ -336,7 +341,7 @@ def residuals(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: i
     res = jnp.concatenate([settle_r.ravel(), jnp.sqrt(cfg.w_overshoot) * over_r,
                            jnp.sqrt(cfg.w_monotone) * mono_r, track_r, jnp.sqrt(cfg.w_reg) * theta.ravel()])
     end = end_error(task, r.q[-1], r.qd[-1])
-    back = jnp.degrees(jnp.sum(jax.nn.relu(-sgn * jnp.diff(r.q[:, 2]))))
+    back = backwards_deg(r.q[:, 2], sgn)
     arrived_ok = (jnp.all(jnp.abs(end) <= end_tolerance(cfg)) & (jnp.max(over) <= jnp.radians(cfg.overshoot_tol_deg))
                   & (back <= cfg.backwards_tol_deg))
     tracked_ok = jnp.max(jnp.abs(track)) <= jnp.radians(cfg.track_tol_deg)

@@ -24,12 +24,6 @@ import dejax
 from dejax import crossing, planning, workspace
 
 
-def backwards_deg(pl) -> float:
-    a = np.degrees(np.asarray(pl.q[:, 2]))
-    d = np.diff(a)
-    return float(-d[d < 0].sum())
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="data/monotone_crossing")
@@ -58,7 +52,7 @@ def main() -> None:
         end = np.asarray(crossing.end_error(task, pl.q[-1], pl.qd[-1]))
         arrived = crossing.arrived(end, c)
         stages.append(dict(w=w, success=res.success, arrived=arrived, it=res.iterations, wall=res.wall_time_s,
-                           back=backwards_deg(pl), umin=float(pl.u.min()), umax=float(pl.u.max()),
+                           back=float(crossing.backwards_deg(pl.q[:, 2], 1.0)), umin=float(pl.u.min()), umax=float(pl.u.max()),
                            track=emax, end=end, pl=pl))
         print(f"w_monotone={w:g}: arrived at q_end at rest={arrived}, stage success={res.success} after {res.iterations} it ({res.wall_time_s:.0f} s), "
               f"alpha backwards {stages[-1]['back']:.3f} deg, u {stages[-1]['umin']:.4f}..{stages[-1]['umax']:.4f} N,"

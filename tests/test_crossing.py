@@ -169,6 +169,13 @@ def test_residuals_are_the_loss_and_the_sine_term(params, fig4):
     assert abs(float(aux_s.track_deg) - np.degrees(np.abs(np.asarray(ro.q[:, 2]) - ref).max())) < 1e-9
 
 
+def test_backwards_deg():
+    # α = 0, 1, 0.5, 2, 1.8 rad moving up goes back 0.5 + 0.2 rad; moving down, 1 + 1.5 rad.
+    a = jnp.array([0.0, 1.0, 0.5, 2.0, 1.8])
+    assert abs(float(crossing.backwards_deg(a, 1.0)) - np.degrees(0.7)) < 1e-12
+    assert abs(float(crossing.backwards_deg(a, -1.0)) - np.degrees(2.5)) < 1e-12
+
+
 def test_make_task_rejects_bad_input(params):
     q = workspace.rest_pose(params, 1)
     with pytest.raises(planning.PlanningError, match="duration"):
