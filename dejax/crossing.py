@@ -146,8 +146,8 @@ class Task(NamedTuple):
 
 
 def alpha_reference(task: Task, t: Array) -> Array:
-    """A ``TRACK_SINE`` task's α(t) = center + amp·sin(2π·freq·t) [rad]."""
-    return task.center + task.amp * jnp.sin(2.0 * jnp.pi * task.freq * t)
+    """A ``TRACK_SINE`` task's α(t) = center + amp·sin(2π·freq·t) [rad] (``planning.sinusoid``)."""
+    return planning.sinusoid(task.amp, task.freq, task.center)(t)
 
 
 def make_task(p: Params, q_start: Array, q_end: Array, duration: float) -> Task:
