@@ -30,15 +30,6 @@ def z_of_q(p: Params, q: Array) -> Array:
     return jnp.concatenate([model.actuator_lengths(p, q), q[2:3]])
 
 
-def _circle_centres(p: Params, c: Array, sn: Array) -> Array:
-    """Centres ``c_i = B_i − R(α)(s_i a, 0)`` of the circles ‖(qx, qy) − c_i‖ = l_i: f64[2, 2].
-
-    Takes ``cos α`` and ``sin α`` so that grid code can compute them once per α.
-    """
-    s = jnp.array(model.SIDES)
-    return jnp.stack([s * p.b - s * p.a * c, -s * p.a * sn], axis=-1)
-
-
 def q_of_z(p: Params, z: Array) -> tuple[Array, Array]:
     """Analytic inverse map z → q on Q.
 
@@ -56,23 +47,31 @@ def q_of_z(p: Params, z: Array) -> tuple[Array, Array]:
 
 
 def q_of_z_trig(p: Params, l1: Array, l2: Array, alpha: Array, cos_a: Array, sin_a: Array):
-    """``q_of_z`` with ``cos α`` and ``sin α`` supplied (same results, see ``q_of_z``)."""
-    c = _circle_centres(p, cos_a, sin_a)
-    e = c[1] - c[0]
-    dist2 = e @ e
+    """``q_of_z`` with ``cos α`` and ``sin α`` supplied (same results, see ``q_of_z``).
+
+    The circles ‖(qx, qy) − c_i‖ = l_i have centres ``c_i = B_i − R(α)(s_i a, 0)``
+    with ``s = model.SIDES = (−1, +1)``: ``c_1 = (a cos α − b, a sin α)`` and
+    ``c_2 = −c_1``. Written in scalars (no stacks or small matrix products), so
+    that the workspace grid kernel fuses into one elementwise loop.
+    """
+    cx, cy = p.a * cos_a - p.b, p.a * sin_a  # c_1; c_2 = -c_1
+    ex, ey = -2.0 * cx, -2.0 * cy  # e = c_2 - c_1
+    dist2 = ex * ex + ey * ey
     dist = jnp.sqrt(dist2)  # > 0 whenever a != b (validated in Params)
     along = (l1**2 - l2**2 + dist2) / (2.0 * dist)
     h2 = l1**2 - along**2
     ok_h = h2 > 0.0
     h = jnp.sqrt(jnp.where(ok_h, h2, 1.0))
-    unit = e / dist
+    ux, uy = ex / dist, ey / dist
     # Normal pointing to the upper intersection in the working range; its
     # sign is fixed by the layout (a > b or a < b), which keeps the branch
     # continuous; 'upper' is then checked explicitly.
-    normal = jnp.sign(p.b - p.a) * jnp.array([-unit[1], unit[0]])
-    xy = c[0] + along * unit + h * normal
-    valid = ok_h & (normal[1] > 0.0) & (xy[1] > 0.0)
-    return jnp.concatenate([xy, alpha[None]]), valid
+    sgn = jnp.sign(p.b - p.a)
+    nx, ny = -sgn * uy, sgn * ux
+    x = cx + along * ux + h * nx
+    y = cy + along * uy + h * ny
+    valid = ok_h & (ny > 0.0) & (y > 0.0)
+    return jnp.stack([x, y, alpha]), valid
 
 
 def q_of_z_unmasked(p: Params, z: Array) -> Array:

@@ -285,16 +285,23 @@ _G1 = ((-3.0 / 5.0, 1.0 / 20.0), (1.0 / 20.0, -1.0 / 15.0))
 _G2 = ((1.0 / 700.0, -1.0 / 1400.0), (-1.0 / 1400.0, 11.0 / 6300.0))
 
 
+def _quadratic_form(m, x: Array, y: Array) -> Array:
+    """``[x, y] m [x, y]ᵀ`` for a constant symmetric 2 × 2 ``m``, written out in scalars.
+
+    Scalar arithmetic (no ``stack`` / ``@``) lets XLA fuse the whole grid
+    kernel of ``workspace`` into one elementwise loop.
+    """
+    return m[0][0] * x * x + 2.0 * m[0][1] * x * y + m[1][1] * y * y
+
+
 def beam_energy(p: Params, q: Array) -> Array:
     """Backbone strain energy ``V_b`` [J] of the beam constraint model (design.md §2)."""
     ut = -q[0] / p.Lb
     ua = (q[1] - p.Lb) / p.Lb
-    delta = jnp.stack([ut, q[2]])
-    K0, G1, G2 = jnp.array(_K0), jnp.array(_G1), jnp.array(_G2)
-    bend = 0.5 * delta @ K0 @ delta
-    stretch = ua - delta @ G1 @ delta
+    bend = 0.5 * _quadratic_form(_K0, ut, q[2])
+    stretch = ua - _quadratic_form(_G1, ut, q[2])
     d = p.beam_d
-    return p.EI / p.Lb * (bend + 0.5 * d * stretch**2 / (1.0 + d * (delta @ G2 @ delta)))
+    return p.EI / p.Lb * (bend + 0.5 * d * stretch**2 / (1.0 + d * _quadratic_form(_G2, ut, q[2])))
 
 
 def yeoh_energy_density(p: Params, stretch: Array) -> Array:

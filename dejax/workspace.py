@@ -221,9 +221,11 @@ def equilibrium_data(p: Params, l1, l2, a_lo, a_hi, iterations: int = 40) -> Roo
 RESIDUAL_TOL = 1e-10
 """Required relative residual of a refined root (see ``equilibrium_data``)."""
 
-ROOT_ITERATIONS = 40
-"""Fixed Illinois iterations per root (measured: max residual 3e-14 on the
-default 16 M-point grid; convergence is superlinear, so this is generous)."""
+ROOT_ITERATIONS = 16
+"""Fixed Illinois iterations per root. Measured on the default 16 M-point grid:
+10 iterations already give every root a relative residual ≤ 4e-15 (all 505
+feasible, none unconverged); 16 leave margin. A root that still misses
+``RESIDUAL_TOL`` is counted as unconverged, never stored."""
 
 COUNT_KEYS = ("evaluated", "outside_q", "sign_changes", "roots_outside_q",
               "unconverged", "infeasible", "feasible", "lines")
@@ -232,6 +234,25 @@ COUNT_KEYS = ("evaluated", "outside_q", "sign_changes", "roots_outside_q",
 def _mesh():
     devices = np.array(jax.devices())
     return jax.sharding.Mesh(devices, ("lines",))
+
+
+OUTSIDE_Q = 2
+"""``line_signs`` code of a grid point outside Q."""
+
+
+def line_signs(gz: Array, valid: Array) -> Array:
+    """Sign of Gzu per grid point as int8: −1, 0 or +1 in Q, ``OUTSIDE_Q`` outside."""
+    return jnp.where(valid, jnp.sign(gz), OUTSIDE_Q).astype(jnp.int8)
+
+
+def line_brackets(signs: np.ndarray) -> np.ndarray:
+    """Brackets of roots of Gzu along α from ``line_signs``: bool[..., NA − 1].
+
+    Interval k of a line brackets a root when both ends lie in Q and Gzu
+    changes sign across it, or is exactly zero at its left end.
+    """
+    lo, hi = signs[..., :-1], signs[..., 1:]
+    return (lo != OUTSIDE_Q) & (hi != OUTSIDE_Q) & ((lo * hi < 0) | (lo == 0))
 
 
 @functools.cache
@@ -247,9 +268,13 @@ def _compiled(kind: str):
     if kind == "lines":
         def line(p, l1, l2, alpha):
             c, s = jnp.cos(alpha), jnp.sin(alpha)  # once per α, shared by all lines
-            return jax.vmap(lambda a, b: jax.vmap(gzu_line, in_axes=(None, None, None, 0, 0, 0))(p, a, b, alpha, c, s))(l1, l2)
+            gz, valid = jax.vmap(lambda a, b: jax.vmap(gzu_line, in_axes=(None, None, None, 0, 0, 0))(
+                p, a, b, alpha, c, s))(l1, l2)
+            # One byte per point leaves the device; the bracket test needs the
+            # neighbour along α, and fused here it would compute Gzu twice.
+            return line_signs(gz, valid)
 
-        out = jax.jit(line, in_shardings=(rep, lanes, lanes, rep), out_shardings=(lanes, lanes))
+        out = jax.jit(line, in_shardings=(rep, lanes, lanes, rep), out_shardings=lanes)
     else:
         fn = jax.vmap(lambda p, l1, l2, a, b: equilibrium_data(p, l1, l2, a, b, ROOT_ITERATIONS),
                       in_axes=(None, 0, 0, 0, 0))
@@ -310,10 +335,29 @@ class Lattice(NamedTuple):
 
 
 ROOT_BATCH = 4096
-"""Roots are refined in batches of this fixed size (one compilation)."""
+"""Roots are refined in batches of at most this size."""
+
+MIN_ROOT_BATCH = 256
+"""Smallest root batch: fewer roots are padded to a power of two ≥ this, so
+there are at most five compilations (256 … 4096) and little padding."""
 
 
-def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, pad_to: int | None = None):
+def root_batch(n_roots: int) -> int:
+    """Batch size for ``n_roots`` roots: the next power of two in [MIN_ROOT_BATCH, ROOT_BATCH]."""
+    return int(min(ROOT_BATCH, max(MIN_ROOT_BATCH, 1 << max(0, n_roots - 1).bit_length())))
+
+
+def _refine_roots(p: Params, l1, l2, a_lo, a_hi) -> RootData:
+    """``equilibrium_data`` of every bracket, in padded batches of ``root_batch`` size (host arrays)."""
+    nr = len(l1)
+    batch = root_batch(nr)
+    take = np.concatenate([np.arange(nr), np.zeros(-nr % batch, dtype=np.int64)])
+    parts = [_compiled("roots")(p, l1[t], l2[t], a_lo[t], a_hi[t]) for t in np.split(take, len(take) // batch)]
+    return jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(y) for y in x])[:nr], *parts)
+
+
+def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, pad_to: int | None = None,
+                   block: int | None = None):
     """Algorithm 1 on a batch of grid lines.
 
     Args:
@@ -322,6 +366,9 @@ def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, p
         nodes: lattice coordinates (I1, I2) of the lines, int[C, 2].
         level: refinement level recorded in the rows.
         pad_to: pad the batch to this many lines (reuses one compilation).
+        block: lines per device block. Roots are refined block by block, so
+            that batch sizes, hence every bit, do not depend on how many
+            blocks (devices) share a chunk. Default: all lines.
 
     Returns:
         ``(rows, counts)``: the feasible equilibria as a dict of arrays in the
@@ -337,21 +384,18 @@ def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, p
     l1[:c] = lattice.lam(nodes[:, 0], 0) * p.L1
     l2[:c] = lattice.lam(nodes[:, 1], 1) * p.L1
     l1[c:], l2[c:] = l1[0], l2[0]
-    gz, valid = _compiled("lines")(p, l1, l2, alpha)
-    gz, valid = np.asarray(gz)[:c], np.asarray(valid)[:c]
-    s = np.sign(gz)
-    bracket = valid[:, :-1] & valid[:, 1:] & ((s[:, :-1] * s[:, 1:] < 0) | (s[:, :-1] == 0))
-    li, ai = np.nonzero(bracket)
+    signs = np.asarray(_compiled("lines")(p, l1, l2, alpha))[:c]
+    li, ai = np.nonzero(line_brackets(signs))
     counts = dict.fromkeys(COUNT_KEYS, 0)
-    counts.update(evaluated=int(gz.size), outside_q=int((~valid).sum()), sign_changes=int(li.size), lines=c)
+    counts.update(evaluated=c * grid.na, outside_q=int(np.count_nonzero(signs == OUTSIDE_Q)),
+                  sign_changes=int(li.size), lines=c)
     rows = {}
     if li.size:
         nr = li.size
-        batch = ROOT_BATCH
-        take = np.concatenate([np.arange(nr), np.zeros(-nr % batch, dtype=np.int64)])
-        parts = [_compiled("roots")(p, l1[li][t], l2[li][t], alpha[ai][t], alpha[ai + 1][t])
-                 for t in np.split(take, len(take) // batch)]
-        r = jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(y) for y in x])[:nr], *parts)
+        edges = np.searchsorted(li, np.arange(0, c, block or c)[1:])
+        r = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *[
+            _refine_roots(p, l1[li[t]], l2[li[t]], alpha[ai[t]], alpha[ai[t] + 1])
+            for t in np.split(np.arange(nr), edges) if t.size])
         u_ok = np.all((r.u >= 0.0) & (r.u <= float(p.u_max)), axis=1)
         conv = r.residual <= RESIDUAL_TOL
         keep = r.valid & u_ok & conv
@@ -475,7 +519,8 @@ def build_workspace(p: Params, grid: Grid, out, *, refine: int = 0, shard: tuple
                            f"workspace level {level}" if refine else "workspace", "pt", quiet)
             for k in range(start, len(mine), ndev):
                 group = mine[k:k + ndev]
-                rows, counts = evaluate_lines(p, lattice, np.concatenate(group), level, pad_to=lines_per_chunk)
+                rows, counts = evaluate_lines(p, lattice, np.concatenate(group), level, pad_to=lines_per_chunk,
+                                             block=lines_per_device)
                 io.append_rows(g, rows)
                 for key, v in counts.items():
                     state["counts"][key] += v

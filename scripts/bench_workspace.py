@@ -4,7 +4,10 @@ All in one run, on the same grid, on this machine (medians of several warm
 repeats; ratios are what to compare, since machines are shared and noisy):
 
 * dejax: the jitted, vmapped, device-sharded Gzu evaluation over the grid
-  lines (the hot loop of ``build_workspace``), and the whole pipeline
+  lines, its signs as one byte per point, and the host's bracket test and
+  ``nonzero`` of them
+  (the hot loop of ``build_workspace``; the same work as the NumPy baseline
+  below), and the whole pipeline
   (brackets, root refinement, feasibility, stability, HDF5 streaming);
 * NumPy: a vectorized evaluation of ``Gzu(l1, l2, α)`` lambdified from a
   SymPy expression of the same model (``tests/reference.py``), with common
@@ -105,7 +108,7 @@ def main():
 
     def run_kernel():
         for l1, l2 in chunks:
-            np.asarray(kern(p, l1, l2, alpha)[0])
+            np.nonzero(workspace.line_brackets(np.asarray(kern(p, l1, l2, alpha))))
 
     run_kernel()
     t_kernel = median_time(run_kernel, args.repeats)
