@@ -86,8 +86,15 @@ def coordinate_jacobian(p: Params, q: Array) -> Array:
 
 
 def inverse_jacobian(p: Params, q: Array) -> Array:
-    """``A = ∂q/∂z = (∂z/∂q)⁻¹`` evaluated at q: f64[3, 3]."""
-    return jnp.linalg.inv(coordinate_jacobian(p, q))
+    """``A = ∂q/∂z = (∂z/∂q)⁻¹`` evaluated at q: f64[3, 3].
+
+    ``∂z/∂q = [[B, c], [0, 1]]`` with ``B = J[:, :2]``, ``c = J[:, 2]``, so
+    ``A = [[B⁻¹, −B⁻¹c], [0, 1]]`` in closed form (no LAPACK call).
+    """
+    J = model.actuation_jacobian(p, q)
+    rhs = jnp.concatenate([jnp.eye(2), -J[:, 2:]], axis=1)
+    top = model.solve_2x2(J[:, :2], rhs)  # [B⁻¹, −B⁻¹c]
+    return jnp.concatenate([top, jnp.array([[0.0, 0.0, 1.0]])], axis=0)
 
 
 def inverse_jacobian_z(p: Params, z: Array) -> Array:

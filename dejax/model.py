@@ -342,10 +342,21 @@ def passive_force(p: Params, q: Array) -> Array:
     return jax.grad(lambda qq: beam_energy(p, qq) + p.m * p.g * qq[1])(q)
 
 
+def solve_2x2(a: Array, b: Array) -> Array:
+    """``a⁻¹ b`` for a 2 × 2 matrix by Cramer's rule: f64[2] (or f64[2, n] for b f64[2, n]).
+
+    Closed form instead of ``jnp.linalg.solve``: no LAPACK call, so under
+    ``vmap`` and inside scans it fuses with its neighbours. Used for the
+    well-conditioned ``J Jᵀ`` (SPD on Q) and the 2 × 2 block of ``[J; e3ᵀ]``.
+    """
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    return jnp.stack([a[1, 1] * b[0] - a[0, 1] * b[1], a[0, 0] * b[1] - a[1, 0] * b[0]]) / det
+
+
 def static_input(p: Params, q: Array) -> Array:
     """Input that holds q at rest, ``u = (J Jᵀ)⁻¹ J G(q)`` [N]: f64[2] (exact on the equilibrium set)."""
     J = actuation_jacobian(p, q)
-    return jnp.linalg.solve(J @ J.T, J @ generalized_force(p, q))
+    return solve_2x2(J @ J.T, J @ generalized_force(p, q))
 
 
 def generalized_force(p: Params, q: Array) -> Array:
@@ -391,7 +402,7 @@ def inverse_dynamics(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
     """
     J = actuation_jacobian(p, q)
     f = mass_matrix(p) @ qdd + damping_matrix(p, q) @ qd + generalized_force(p, q)
-    return jnp.linalg.solve(J @ J.T, J @ f)
+    return solve_2x2(J @ J.T, J @ f)
 
 
 # --------------------------------------------------------------------------

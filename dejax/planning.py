@@ -146,6 +146,37 @@ def chebyshev_eval(coeffs: Array, x: Array) -> Array:
     return x * b1 - b2 + coeffs[0]
 
 
+@functools.cache
+def _chebyshev_derivative_matrix(n: int) -> np.ndarray:
+    """``D`` with ``d = D c``: the coefficients of ``d/dx Σ c_k T_k(x)``, f64[n, n] (last row zero).
+
+    From ``T'_{k+1}/(k+1) − T'_{k−1}/(k−1) = 2 T_k``: ``d_{k−1} = d_{k+1} + 2k c_k``,
+    with ``d_0`` halved.
+    """
+    D = np.zeros((n, n))
+    for k in range(n - 1, 0, -1):
+        D[k - 1] = (D[k + 1] if k + 1 < n else 0.0)
+        D[k - 1, k] += 2.0 * k
+    D[0] *= 0.5
+    return D
+
+
+def chebyshev_jet(coeffs: Array, x: Array) -> tuple[Array, Array, Array]:
+    """``(f, f', f'')`` of ``f(x) = Σ c_k T_k(x)`` for coefficient rows ``coeffs``, f64[..., K].
+
+    The derivative series are exact (``_chebyshev_derivative_matrix``), and all
+    three are summed in one Clenshaw pass, so a planner evaluates position,
+    rate and acceleration without nested autodiff through the loop.
+    """
+    D = jnp.asarray(_chebyshev_derivative_matrix(coeffs.shape[-1]))
+    d1 = coeffs @ D.T
+    d2 = d1 @ D.T
+    stacked = jnp.stack([coeffs, d1, d2])  # f64[3, ..., K]
+    flat = stacked.reshape(-1, coeffs.shape[-1])
+    vals = jax.vmap(chebyshev_eval, in_axes=(0, None))(flat, x).reshape(stacked.shape[:-1])
+    return vals[0], vals[1], vals[2]
+
+
 def qy_of_alpha(fit: QyFit, alpha: Array) -> Array:
     """``P10(α)`` [m]."""
     x = (2.0 * alpha - (fit.hi + fit.lo)) / (fit.hi - fit.lo)
@@ -282,8 +313,29 @@ def plan_zero_dynamics(p: Params, planned: tuple[TimeFn | None, TimeFn | None, T
     slaves = [i for i, f in enumerate(planned) if f is None]
     if len(slaves) != 1:
         raise ValueError("exactly one coordinate must be left to the zero dynamics")
-    slave = slaves[0]
     fns = [f for f in planned if f is not None]
+
+    def jet(t):
+        d = [derivatives(f, t) for f in fns]
+        return tuple(jnp.stack([di[k] for di in d]) for k in range(3))
+
+    return plan_zero_dynamics_jet(p, slaves[0], jet, x0, duration, dt, xd0, steps)
+
+
+Jet = Callable[[Array], tuple[Array, Array, Array]]
+"""``t ↦ (value, rate, acceleration)`` of the two planned coordinates, f64[2] each."""
+
+
+def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration: float, dt: float,
+                           xd0: float = 0.0, steps: int | None = None) -> Plan:
+    """``plan_zero_dynamics`` with the planned coordinates given as a ``Jet``.
+
+    Args:
+        slave: index of the coordinate left to eq. (6) (0 qx, 1 qy, 2 α).
+        jet: the other two coordinates, in index order, with their first two
+            time derivatives.
+        Others: as ``plan_zero_dynamics``.
+    """
     if steps is None:
         n = int(round(duration / dt))
     else:
@@ -291,10 +343,9 @@ def plan_zero_dynamics(p: Params, planned: tuple[TimeFn | None, TimeFn | None, T
     ts = jnp.arange(n + 1) * dt
 
     def assemble(x, t):
-        d = [jnp.stack(derivatives(f, t)) for f in fns]
-        d.insert(slave, jnp.stack([x[0], x[1], 0.0 * x[0]]))
-        d = jnp.stack(d)  # rows: coordinate; columns: value, rate, acceleration
-        return d[:, 0], d[:, 1], d[:, 2]
+        value, rate, accel = jet(t)
+        return (jnp.insert(value, slave, x[0]), jnp.insert(rate, slave, x[1]),
+                jnp.insert(accel, slave, 0.0 * x[0]))
 
     def rhs(x, t):
         q, qd, qdd = assemble(x, t)
@@ -555,6 +606,21 @@ def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
     return band_centre(band, x) + phi @ pins.weights
 
 
+def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array) -> tuple[Array, Array, Array]:
+    """``pinned_centre`` along a station motion ``(x, ẋ, ẍ)``: the point and its first two time
+    derivatives, f64[3] each (exact derivative series of the centreline; chain rule)."""
+    k = 2.0 / (band.hi - band.lo)  # dX/dx of the Chebyshev variable
+    c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x))
+
+    def pin(xx):
+        return jnp.exp(-(((xx - pins.stations) / pins.width) ** 2)) @ pins.weights
+
+    d1 = jax.jacfwd(pin)
+    g0, g1, g2 = pin(x), d1(x), jax.jacfwd(d1)(x)
+    f1, f2 = k * c1 + g1, k * k * c2 + g2  # d/dx and d²/dx² of the pinned centreline
+    return c0 + g0, f1 * xd, f2 * xd**2 + f1 * xdd
+
+
 def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: TimeFn, qx0: float,
               duration: float, dt: float, qxd0: float = 0.0, steps: int | None = None) -> Plan:
     """The band parametrization: qy and α planned along the pinned centreline, qx from eq. (6).
@@ -572,13 +638,13 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
         duration, dt: T and the RK4 step [s].
         steps: see ``plan_zero_dynamics``.
     """
-    def qy_fn(t):
-        return pinned_centre(band, pins, station_fn(t))[1] + qy_hump(t)
+    def jet(t):
+        c, cd, cdd = pinned_centre_jet(band, pins, *derivatives(station_fn, t))
+        h = derivatives(qy_hump, t)
+        return (c[1:] + jnp.stack([h[0], 0.0]), cd[1:] + jnp.stack([h[1], 0.0]),
+                cdd[1:] + jnp.stack([h[2], 0.0]))
 
-    def alpha_fn(t):
-        return pinned_centre(band, pins, station_fn(t))[2]
-
-    return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0, steps)
+    return plan_zero_dynamics_jet(p, 0, jet, qx0, duration, dt, qxd0, steps)
 
 
 # --------------------------------------------------------------------------
