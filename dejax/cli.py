@@ -133,7 +133,7 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
                                 "use it with --method gradient")
             from . import crossing
 
-            cfg = crossing.default_config(profile, a if profile == "sine" else 0.0)
+            cfg = crossing.default_config(profile, a if profile == "sine" else 0.0, duration)
             cfg = cfg if max_iter is None else cfg._replace(max_iter=max_iter)
             return crossing.input_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration,
                                        np.radians(center), cfg, quiet=quiet)

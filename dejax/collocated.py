@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from . import model
-from .model import Array, Params
+from .model import Array, Params, mm
 
 
 def z_of_q(p: Params, q: Array) -> Array:
@@ -128,14 +128,14 @@ def form_at_q(p: Params, q: Array, qd: Array) -> CollocatedForm:
     """
     A = inverse_jacobian(p, q)
     _, dJz = jax.jvp(lambda qq: coordinate_jacobian(p, qq), (q,), (qd,))
-    Adot = -A @ dJz @ A
+    Adot = -mm(mm(A, dJz), A)
     M = model.mass_matrix(p)
-    Mz = A.T @ M @ A
-    Cz = A.T @ M @ Adot
-    Dz = A.T @ model.damping_matrix(p, q) @ A
-    Gz = A.T @ model.generalized_force(p, q)
-    zd = coordinate_jacobian(p, q) @ qd
-    return CollocatedForm(Mz, Cz, Dz, Gz, Cz @ zd + Dz @ zd + Gz)
+    Mz = mm(mm(A.T, M), A)
+    Cz = mm(mm(A.T, M), Adot)
+    Dz = mm(mm(A.T, model.damping_matrix(p, q)), A)
+    Gz = mm(A.T, model.generalized_force(p, q))
+    zd = mm(coordinate_jacobian(p, q), qd)
+    return CollocatedForm(Mz, Cz, Dz, Gz, mm(Cz, zd) + mm(Dz, zd) + Gz)
 
 
 def form(p: Params, z: Array, zd: Array) -> tuple[CollocatedForm, Array]:
@@ -145,7 +145,7 @@ def form(p: Params, z: Array, zd: Array) -> tuple[CollocatedForm, Array]:
         ``(terms, valid)`` with ``valid`` the Q mask of ``q_of_z``.
     """
     q, valid = q_of_z(p, z)
-    qd = inverse_jacobian(p, q) @ zd
+    qd = mm(inverse_jacobian(p, q), zd)
     return form_at_q(p, q, qd), valid
 
 

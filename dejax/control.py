@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from . import collocated
-from .model import Array, Params
+from .model import Array, Params, mm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,10 +71,10 @@ def pfl_input(p: Params, gains: Gains, q: Array, qd: Array, ref: Reference,
     terms = collocated.form_at_q(p, q, qd)
     Mz, zeta = terms.Mz, terms.zeta
     z = collocated.z_of_q(p, q)
-    zd = collocated.coordinate_jacobian(p, q) @ qd
+    zd = mm(collocated.coordinate_jacobian(p, q), qd)
     Maa, Mau, Muu = Mz[:2, :2], Mz[:2, 2], Mz[2, 2]
     schur = Maa - jnp.outer(Mau, Mau) / Muu
     err, err_d = z[:2] - ref.za, zd[:2] - ref.za_d
     v = ref.za_dd - gains.kd * err_d - gains.kp * err
-    u = zeta[:2] - Mau * zeta[2] / Muu + schur @ v
+    u = zeta[:2] - Mau * zeta[2] / Muu + mm(schur, v)
     return saturate(p, u) if saturation else u

@@ -107,16 +107,23 @@ TRACK_SCALE = jnp.radians(0.1)
 """Scale of the α tracking residual of a ``TRACK_SINE`` task [rad]."""
 
 
-def default_config(profile: str, amp: float = 0.0) -> CrossingConfig:
+SINE_BUMP_SPACING_S = 1.0 / 12.0
+"""Largest spacing of a sine plan's input bumps [s] (``default_config``)."""
+
+
+def default_config(profile: str, amp: float = 0.0, duration: float = 1.0) -> CrossingConfig:
     """The settings ``dejax plan`` and ``dejax reproduce`` use for a profile.
 
     A rest-to-rest move (``"quintic"``) keeps the defaults. A sine of amplitude ``amp`` [rad]
-    gets 25 bumps instead of 16 (the Fig. 5 swing crosses the middle three times; with 16,
-    Adam + LM stalled 3.6° off the sine), 300 Adam steps of 400, and the tolerance
-    ``min(0.25°, 5 % of |amp|)``.
+    over ``duration`` [s] gets 300 Adam steps of 400, the tolerance
+    ``min(0.25°, 5 % of |amp|)``, and ``max(25, ⌈12 T⌉ + 1)`` bumps: at least 25 (the Fig. 5
+    swing crosses the middle three times; with 16, Adam + LM stalled 3.6° off the sine), and
+    at most ``SINE_BUMP_SPACING_S`` apart (the 22°, 0.25 Hz crossing sine of 3 s stalled 2.0°
+    off with 25 bumps, 0.125 s apart, and met 0.25° with 37).
     """
     if profile == "sine":
-        return CrossingConfig(basis=25, adam_iter=300, max_iter=400,
+        basis = max(25, int(np.ceil(duration / SINE_BUMP_SPACING_S - 1e-9)) + 1)
+        return CrossingConfig(basis=basis, adam_iter=300, max_iter=400,
                               track_tol_deg=min(0.25, 0.05 * abs(float(np.degrees(amp)))))
     return CrossingConfig()
 

@@ -277,7 +277,7 @@ def mass_matrix(p: Params) -> Array:
 def damping_matrix(p: Params, q: Array) -> Array:
     """``D(q) = c_DE JᵀJ + diag(d_x, d_y, d_α)``, symmetric PSD: f64[3, 3]."""
     J = actuation_jacobian(p, q)
-    return p.c_DE * J.T @ J + jnp.diag(jnp.array([p.d_x, p.d_y, p.d_alpha]))
+    return p.c_DE * mm(J.T, J) + jnp.diag(jnp.array([p.d_x, p.d_y, p.d_alpha]))
 
 
 _K0 = ((12.0, -6.0), (-6.0, 4.0))
@@ -342,6 +342,23 @@ def passive_force(p: Params, q: Array) -> Array:
     return jax.grad(lambda qq: beam_energy(p, qq) + p.m * p.g * qq[1])(q)
 
 
+def mm(a: Array, b: Array) -> Array:
+    """``a @ b`` for the model's small (≤ 3 × 3) matrices and vectors, as multiply-and-sum.
+
+    Written elementwise so that XLA fuses it with its neighbours. Inside the
+    closed-loop and zero-dynamics scans a ``dot`` would be a separate kernel
+    per product, and on the CPU backend those per-kernel costs, not the
+    arithmetic, set the time per step.
+    """
+    if a.ndim == 1 and b.ndim == 1:
+        return jnp.sum(a * b)
+    if b.ndim == 1:
+        return jnp.sum(a * b, axis=-1)
+    if a.ndim == 1:
+        return jnp.sum(a[:, None] * b, axis=0)
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
 def solve_2x2(a: Array, b: Array) -> Array:
     """``a⁻¹ b`` for a 2 × 2 matrix by Cramer's rule: f64[2] (or f64[2, n] for b f64[2, n]).
 
@@ -356,7 +373,7 @@ def solve_2x2(a: Array, b: Array) -> Array:
 def static_input(p: Params, q: Array) -> Array:
     """Input that holds q at rest, ``u = (J Jᵀ)⁻¹ J G(q)`` [N]: f64[2] (exact on the equilibrium set)."""
     J = actuation_jacobian(p, q)
-    return solve_2x2(J @ J.T, J @ generalized_force(p, q))
+    return solve_2x2(mm(J, J.T), mm(J, generalized_force(p, q)))
 
 
 def generalized_force(p: Params, q: Array) -> Array:
@@ -390,7 +407,7 @@ def total_energy(p: Params, q: Array, qd: Array) -> Array:
 def forward_dynamics(p: Params, q: Array, qd: Array, u: Array) -> Array:
     """Eq. (1) solved for ``q̈ = M⁻¹(Jᵀu − D q̇ − G)``: f64[3]."""
     J = actuation_jacobian(p, q)
-    rhs = J.T @ u - damping_matrix(p, q) @ qd - generalized_force(p, q)
+    rhs = mm(J.T, u) - mm(damping_matrix(p, q), qd) - generalized_force(p, q)
     return rhs / jnp.array([p.m, p.m, p.Jp])
 
 
@@ -401,8 +418,8 @@ def inverse_dynamics(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
     the least-squares input.
     """
     J = actuation_jacobian(p, q)
-    f = mass_matrix(p) @ qdd + damping_matrix(p, q) @ qd + generalized_force(p, q)
-    return solve_2x2(J @ J.T, J @ f)
+    f = mm(mass_matrix(p), qdd) + mm(damping_matrix(p, q), qd) + generalized_force(p, q)
+    return solve_2x2(mm(J, J.T), mm(J, f))
 
 
 # --------------------------------------------------------------------------

@@ -161,17 +161,24 @@ def _chebyshev_derivative_matrix(n: int) -> np.ndarray:
     return D
 
 
-def chebyshev_jet(coeffs: Array, x: Array) -> tuple[Array, Array, Array]:
+def chebyshev_derivative_series(coeffs: Array) -> Array:
+    """Coefficients of ``f``, ``f'`` and ``f''`` for rows ``coeffs`` of ``f = Σ c_k T_k``:
+    f64[3, ..., K] (exact; ``_chebyshev_derivative_matrix``)."""
+    D = jnp.asarray(_chebyshev_derivative_matrix(coeffs.shape[-1]))
+    d1 = model.mm(coeffs, D.T) if coeffs.ndim == 2 else model.mm(D, coeffs)
+    d2 = model.mm(d1, D.T) if coeffs.ndim == 2 else model.mm(D, d1)
+    return jnp.stack([coeffs, d1, d2])
+
+
+def chebyshev_jet(coeffs: Array, x: Array, series: Array | None = None) -> tuple[Array, Array, Array]:
     """``(f, f', f'')`` of ``f(x) = Σ c_k T_k(x)`` for coefficient rows ``coeffs``, f64[..., K].
 
-    The derivative series are exact (``_chebyshev_derivative_matrix``), and all
-    three are summed in one Clenshaw pass, so a planner evaluates position,
-    rate and acceleration without nested autodiff through the loop.
+    The derivative series are exact, and all three are summed in one Clenshaw
+    pass, so a planner evaluates position, rate and acceleration without
+    nested autodiff through the loop. ``series`` may pass
+    ``chebyshev_derivative_series(coeffs)`` in, computed once outside a time loop.
     """
-    D = jnp.asarray(_chebyshev_derivative_matrix(coeffs.shape[-1]))
-    d1 = coeffs @ D.T
-    d2 = d1 @ D.T
-    stacked = jnp.stack([coeffs, d1, d2])  # f64[3, ..., K]
+    stacked = chebyshev_derivative_series(coeffs) if series is None else series
     flat = stacked.reshape(-1, coeffs.shape[-1])
     vals = jax.vmap(chebyshev_eval, in_axes=(0, None))(flat, x).reshape(stacked.shape[:-1])
     return vals[0], vals[1], vals[2]
@@ -285,7 +292,7 @@ def _slave_acceleration(p: Params, slave: int, q: Array, qd: Array, qdd_planned:
     j0 = annihilator(p, q)
     mdiag = jnp.array([p.m, p.m, p.Jp])
     acc = qdd_planned.at[slave].set(0.0)
-    rest = j0 @ (mdiag * acc + model.damping_matrix(p, q) @ qd + model.generalized_force(p, q))
+    rest = model.mm(j0, mdiag * acc + model.mm(model.damping_matrix(p, q), qd) + model.generalized_force(p, q))
     return -rest / (j0[slave] * mdiag[slave])
 
 
@@ -384,7 +391,7 @@ def _plan_from_samples(p: Params, ts: Array, q: Array, qd: Array, qdd: Array) ->
         _, dJ = jax.jvp(lambda x: model.actuation_jacobian(p, x), (qq,), (qqd,))
         u = model.inverse_dynamics(p, qq, qqd, qqdd)
         z = jnp.concatenate([model.actuator_lengths(p, qq), qq[2:]])
-        return u, z, J @ qqd, J @ qqdd + dJ @ qqd
+        return u, z, model.mm(J, qqd), model.mm(J, qqdd) + model.mm(dJ, qqd)
 
     u, z, zad, zadd = jax.vmap(at)(q, qd, qdd)
     return Plan(ts, q, qd, qdd, u, z, control.Reference(z[:, :2], zad, zadd))
@@ -606,14 +613,16 @@ def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
     return band_centre(band, x) + phi @ pins.weights
 
 
-def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array) -> tuple[Array, Array, Array]:
+def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array,
+                      series: Array | None = None) -> tuple[Array, Array, Array]:
     """``pinned_centre`` along a station motion ``(x, ẋ, ẍ)``: the point and its first two time
-    derivatives, f64[3] each (exact derivative series of the centreline; chain rule)."""
+    derivatives, f64[3] each (exact derivative series of the centreline; chain rule).
+    ``series``: ``chebyshev_derivative_series(band.centre)``, if already computed."""
     k = 2.0 / (band.hi - band.lo)  # dX/dx of the Chebyshev variable
-    c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x))
+    c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x), series)
 
     def pin(xx):
-        return jnp.exp(-(((xx - pins.stations) / pins.width) ** 2)) @ pins.weights
+        return model.mm(jnp.exp(-(((xx - pins.stations) / pins.width) ** 2)), pins.weights)
 
     d1 = jax.jacfwd(pin)
     g0, g1, g2 = pin(x), d1(x), jax.jacfwd(d1)(x)
@@ -638,8 +647,10 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
         duration, dt: T and the RK4 step [s].
         steps: see ``plan_zero_dynamics``.
     """
+    series = chebyshev_derivative_series(band.centre)  # once, outside the time loop
+
     def jet(t):
-        c, cd, cdd = pinned_centre_jet(band, pins, *derivatives(station_fn, t))
+        c, cd, cdd = pinned_centre_jet(band, pins, *derivatives(station_fn, t), series)
         h = derivatives(qy_hump, t)
         return (c[1:] + jnp.stack([h[0], 0.0]), cd[1:] + jnp.stack([h[1], 0.0]),
                 cdd[1:] + jnp.stack([h[2], 0.0]))

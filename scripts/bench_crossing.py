@@ -9,7 +9,7 @@ loop. Success is the same as in bench_refine (u in U at every sample, and the
 saturated closed loop within 1e-4 of the plan) *and* the input-space plan's
 own goal: a quintic arrives at q_end at rest (``crossing.arrived``); a sine
 keeps α within the config's tolerance of the requested sinusoid
-(``crossing.default_config``: min(0.25°, 5 % of the amplitude)).
+(``crossing.default_config``: min(0.25°, 5 % of the amplitude); bumps at most 1/12 s apart).
 
     python scripts/bench_crossing.py --workspace W.h5 [--suite data/bench_refine.json] [--out data/bench_crossing]
 
@@ -56,7 +56,7 @@ def main() -> None:
     results, curves = [], []
     for r in rows:
         profile, a, b, T, c = parse(r["task"])
-        cfg = crossing.default_config(profile, np.radians(a) if profile == "sine" else 0.0)
+        cfg = crossing.default_config(profile, np.radians(a) if profile == "sine" else 0.0, T)
         res = crossing.input_task(p, ws["q"], ws["u"], ws["stable"], profile, np.radians(a),
                                   b if profile == "sine" else np.radians(b), T, np.radians(c), cfg,
                                   quiet=args.quiet)

@@ -107,3 +107,19 @@ def test_params_are_a_differentiable_pytree(params):
     ms = jnp.array([0.01, 0.02, 0.03])
     batched = jax.vmap(lambda m_: model.potential(params.replace(m=m_), q))(ms)
     np.testing.assert_allclose(np.diff(batched), 0.01 * params.g * 0.037, rtol=1e-9)
+
+
+def test_small_linear_algebra_helpers_match_numpy(rng):
+    # model.mm (multiply-and-sum products) and model.solve_2x2 (Cramer) against
+    # NumPy's matmul and LAPACK solve: 1e-14 relative.
+    for _ in range(20):
+        a, b = rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
+        x, y = rng.normal(size=3), rng.normal(size=3)
+        for got, want in ((model.mm(a, b), a @ b), (model.mm(a, x), a @ x), (model.mm(x, a), x @ a),
+                          (model.mm(x, y), x @ y)):
+            assert np.abs(np.asarray(got) - want).max() <= 1e-14 * np.abs(want).max()
+        m = rng.normal(size=(2, 2)) + 2.0 * np.eye(2)
+        for rhs in (rng.normal(size=2), rng.normal(size=(2, 3))):
+            want = np.linalg.solve(m, rhs)
+            assert np.abs(np.asarray(model.solve_2x2(jnp.asarray(m), jnp.asarray(rhs))) - want).max() \
+                <= 1e-14 * np.abs(want).max() * np.linalg.cond(m)

@@ -157,6 +157,34 @@ def test_band_centreline_is_exact_statics_and_interpolated(params, ws):
         assert np.abs(np.asarray(planning.pinned_centre(band, pins, jnp.array(qq[0]))) - qq)[1:].max() < 1e-12
 
 
+def test_chebyshev_jet_matches_numpy_chebder():
+    # The exact derivative series against NumPy's chebder/chebval (an independent
+    # implementation), on 48 random coefficients per row: 1e-12 of the largest value.
+    C = np.polynomial.chebyshev
+    c = np.random.default_rng(7).normal(size=(3, 48))
+    for x in (-1.0, -0.61, 0.0, 0.33, 1.0):
+        got = planning.chebyshev_jet(jnp.asarray(c), jnp.array(x))
+        for order, g in enumerate(got):
+            want = np.array([C.chebval(x, C.chebder(row, order)) if order else C.chebval(x, row) for row in c])
+            assert np.abs(np.asarray(g) - want).max() <= 1e-12 * np.abs(want).max()
+
+
+def test_pinned_centre_jet_matches_autodiff(params, ws):
+    # Position, rate and acceleration of the pinned centreline along a quintic
+    # station against nested forward-mode autodiff of pinned_centre: 1e-10 relative.
+    _, qs, qe, band, pins = band_move(params, ws, -8.0, 2.0)
+    xf = planning.quintic(float(qs[0]), float(qe[0]), 2.0)
+    f = lambda s: planning.pinned_centre(band, pins, xf(s))  # noqa: E731
+    got, want = [], []
+    for t in (0.0, 0.37, 1.1, 2.0):
+        tt = jnp.array(t)
+        got.append(np.array(planning.pinned_centre_jet(band, pins, *planning.derivatives(xf, tt))))
+        want.append(np.array([f(tt), jax.jacfwd(f)(tt), jax.jacfwd(jax.jacfwd(f))(tt)]))
+    got, want = np.array(got), np.array(want)  # [time, order, coordinate]
+    scale = np.abs(want).max(axis=(0, 2), keepdims=True)  # per derivative order
+    assert (np.abs(got - want) <= 1e-10 * scale).all()
+
+
 def test_band_beats_paper_where_the_qy_fit_fails(params, ws):
     # A 5 deg, 1 Hz sinusoid about -15 deg: the paper's qy fit needs inputs
     # outside U (measured -0.40 .. 1.48 N); along the band they stay inside
