@@ -204,7 +204,8 @@ def compiled_check(p: Params, cfg: RefineConfig, steps: int):
 
 
 STEP_LANES = 8
-"""Most tasks per vmapped gradient step. On the XLA CPU backend a 1-lane step of a 0.5 s task
+"""Most tasks per vmapped gradient step. On the XLA CPU backend (measured before band plans
+used exact derivative series, when steps were about 4× slower) a 1-lane step of a 0.5 s task
 took 0.93 s and an 8-lane one 4.6 s (1.6x per task), but a 100-lane step stalled twice (the
 process sat idle in a futex wait for minutes) and a 32-lane one did not finish in 3 min; chunks
 of 8 keep most of the gain."""
