@@ -164,10 +164,9 @@ def _chebyshev_derivative_matrix(n: int) -> np.ndarray:
 def chebyshev_derivative_series(coeffs: Array) -> Array:
     """Coefficients of ``f``, ``f'`` and ``f''`` for rows ``coeffs`` of ``f = Σ c_k T_k``:
     f64[3, ..., K] (exact; ``_chebyshev_derivative_matrix``)."""
-    D = jnp.asarray(_chebyshev_derivative_matrix(coeffs.shape[-1]))
-    d1 = model.mm(coeffs, D.T) if coeffs.ndim == 2 else model.mm(D, coeffs)
-    d2 = model.mm(d1, D.T) if coeffs.ndim == 2 else model.mm(D, d1)
-    return jnp.stack([coeffs, d1, d2])
+    Dt = jnp.asarray(_chebyshev_derivative_matrix(coeffs.shape[-1]).T)
+    d1 = coeffs @ Dt
+    return jnp.stack([coeffs, d1, d1 @ Dt])
 
 
 def chebyshev_jet(coeffs: Array, x: Array, series: Array | None = None) -> tuple[Array, Array, Array]:
@@ -607,10 +606,14 @@ def pin_band(band: Band, points: np.ndarray, width: float) -> Pins:
     return Pins(jnp.asarray(x), jnp.asarray(np.linalg.solve(phi, delta)), jnp.asarray(width))
 
 
+def _pin_offset(pins: Pins, x: Array) -> Array:
+    """The pins' correction ``Δ(x) = Σ_j w_j exp(−((x − x_j)/width)²)`` at station x [m], f64[3]."""
+    return model.mm(jnp.exp(-(((x - pins.stations) / pins.width) ** 2)), pins.weights)
+
+
 def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
     """The pinned centreline point ``centre(x) + Δ(x)`` at station x [m], f64[3]."""
-    phi = jnp.exp(-(((x - pins.stations) / pins.width) ** 2))
-    return band_centre(band, x) + phi @ pins.weights
+    return band_centre(band, x) + _pin_offset(pins, x)
 
 
 def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array,
@@ -621,9 +624,7 @@ def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array,
     k = 2.0 / (band.hi - band.lo)  # dX/dx of the Chebyshev variable
     c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x), series)
 
-    def pin(xx):
-        return model.mm(jnp.exp(-(((xx - pins.stations) / pins.width) ** 2)), pins.weights)
-
+    pin = functools.partial(_pin_offset, pins)
     d1 = jax.jacfwd(pin)
     g0, g1, g2 = pin(x), d1(x), jax.jacfwd(d1)(x)
     f1, f2 = k * c1 + g1, k * k * c2 + g2  # d/dx and d²/dx² of the pinned centreline
@@ -650,10 +651,9 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
     series = chebyshev_derivative_series(band.centre)  # once, outside the time loop
 
     def jet(t):
-        c, cd, cdd = pinned_centre_jet(band, pins, *derivatives(station_fn, t), series)
-        h = derivatives(qy_hump, t)
-        return (c[1:] + jnp.stack([h[0], 0.0]), cd[1:] + jnp.stack([h[1], 0.0]),
-                cdd[1:] + jnp.stack([h[2], 0.0]))
+        centre = pinned_centre_jet(band, pins, *derivatives(station_fn, t), series)
+        # (qy, α) of the centreline, with the hump on qy, for each derivative order
+        return tuple(c[1:] + jnp.stack([h, 0.0]) for c, h in zip(centre, derivatives(qy_hump, t)))
 
     return plan_zero_dynamics_jet(p, 0, jet, qx0, duration, dt, qxd0, steps)
 

@@ -259,7 +259,8 @@ def line_brackets(signs: np.ndarray) -> np.ndarray:
 def _compiled(kind: str):
     """The jitted kernels, built once per process.
 
-    ``"lines"``: Gzu over a batch of grid lines, sharded across all devices.
+    ``"lines"``: the int8 sign codes of Gzu (``line_signs``) over a batch of grid
+    lines, sharded across all devices.
     ``"roots"``: root refinement and equilibrium data, on one device.
     """
     mesh = _mesh()
