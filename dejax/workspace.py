@@ -152,6 +152,13 @@ def torque_scale(p: Params, q: Array) -> Array:
     return p.a * model.force_scale(p, q)
 
 
+ROOT_ITERATIONS = 16
+"""Fixed Illinois iterations per root. Measured on the default 16 M-point grid:
+10 iterations already give every root a relative residual ≤ 4e-15 (all 505
+feasible, none unconverged); 16 leave margin. A root that still misses
+``RESIDUAL_TOL`` is counted as unconverged, never stored."""
+
+
 def _refine_root(p: Params, l1, l2, a_lo, a_hi, iterations: int):
     """Illinois false position on ``Gzu(l1, l2, ·)`` in ``[a_lo, a_hi]``, fixed iterations.
 
@@ -196,7 +203,7 @@ class RootData(NamedTuple):
     eig: Array
 
 
-def equilibrium_data(p: Params, l1, l2, a_lo, a_hi, iterations: int = 40) -> RootData:
+def equilibrium_data(p: Params, l1, l2, a_lo, a_hi, iterations: int = ROOT_ITERATIONS) -> RootData:
     """Refine one bracketed root of Gzu and evaluate the equilibrium there.
 
     Returns:
@@ -220,12 +227,6 @@ def equilibrium_data(p: Params, l1, l2, a_lo, a_hi, iterations: int = 40) -> Roo
 
 RESIDUAL_TOL = 1e-10
 """Required relative residual of a refined root (see ``equilibrium_data``)."""
-
-ROOT_ITERATIONS = 16
-"""Fixed Illinois iterations per root. Measured on the default 16 M-point grid:
-10 iterations already give every root a relative residual ≤ 4e-15 (all 505
-feasible, none unconverged); 16 leave margin. A root that still misses
-``RESIDUAL_TOL`` is counted as unconverged, never stored."""
 
 COUNT_KEYS = ("evaluated", "outside_q", "sign_changes", "roots_outside_q",
               "unconverged", "infeasible", "feasible", "lines")
@@ -277,8 +278,7 @@ def _compiled(kind: str):
 
         out = jax.jit(line, in_shardings=(rep, lanes, lanes, rep), out_shardings=lanes)
     else:
-        fn = jax.vmap(lambda p, l1, l2, a, b: equilibrium_data(p, l1, l2, a, b, ROOT_ITERATIONS),
-                      in_axes=(None, 0, 0, 0, 0))
+        fn = jax.vmap(equilibrium_data, in_axes=(None, 0, 0, 0, 0))
         # Roots are few (≈ 0.4 % of the points): refined on one device in
         # fixed-size batches, so the program, hence every bit, is the same
         # whatever the device count.
@@ -392,11 +392,10 @@ def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, p
                   sign_changes=int(li.size), lines=c)
     rows = {}
     if li.size:
-        nr = li.size
         edges = np.searchsorted(li, np.arange(0, c, block or c)[1:])
         r = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *[
             _refine_roots(p, l1[li[t]], l2[li[t]], alpha[ai[t]], alpha[ai[t] + 1])
-            for t in np.split(np.arange(nr), edges) if t.size])
+            for t in np.split(np.arange(li.size), edges) if t.size])
         u_ok = np.all((r.u >= 0.0) & (r.u <= float(p.u_max)), axis=1)
         conv = r.residual <= RESIDUAL_TOL
         keep = r.valid & u_ok & conv
