@@ -141,7 +141,8 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
             if parametrization != "band":
                 raise UserError("--method gradient refines the band parametrization; "
                                 "use --method random with --parametrization paper")
-            cfg = refine.RefineConfig() if max_iter is None else refine.RefineConfig(max_iter=max_iter)
+            cfg = refine.config_for([(profile, duration, b if profile == "sine" else 0.0)],
+                                    **({} if max_iter is None else {"max_iter": max_iter}))
             return refine.refine_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration,
                                       np.radians(center), cfg, quiet=quiet)
         return planning.run_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
@@ -275,7 +276,8 @@ def _plan_batch(args, p) -> int:
                                                 t["freq_hz"], t["duration_s"], np.radians(t["center_deg"])))
         except planning.PlanningError as exc:
             raise UserError(f"task {i}: {exc}") from None
-    cfg = refine.RefineConfig() if args.max_iter is None else refine.RefineConfig(max_iter=args.max_iter)
+    cfg = refine.config_for([(t["profile"], t["duration_s"], t.get("freq_hz", 0.0)) for t in tasks],
+                            **({} if args.max_iter is None else {"max_iter": args.max_iter}))
     r = refine.refine_batch(p, refine.stack(specs), cfg, quiet=args.quiet)
     results = []
     for k, spec in enumerate(specs):
@@ -459,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "inputs planned inside U and q from the forward dynamics (crosses the unstable "
                          "middle; --method gradient only)")
     pp.add_argument("--max-iter", type=int, default=None,
-                    help="iterations: random humps (default 50), gradient steps (default 60) or, with "
+                    help="iterations: random humps (default 50), gradient refinement steps: Adam, then "
+                         "Levenberg-Marquardt (default 60) or, with "
                          "--parametrization input, input-space steps: Adam, then Levenberg-Marquardt (default 300)")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")

@@ -8,10 +8,15 @@ band plan → zero dynamics (RK4) → inverse dynamics → PFL closed-loop rollo
 The correction is richer than the paper's single hump, and linear in its
 parameters, so the loss is smooth and has no singular directions:
 
-    δqy(t) = h · s³(1 − s)³ Σ_k θ_k T_k(2s − 1),  s = t/T,  h = 1e-3 m,
+    δqy(t) = h · e(s) Σ_k θ_k T_k(2s − 1),  s = t/T,  h = 1e-3 m,
 
-which has zero position, velocity and acceleration at both ends for any θ
-(K = 4 spans exactly the paper's 9th-order hump). The loss, dimensionless:
+with the envelope e = s³(1 − s)³ for a quintic (zero position, velocity and
+acceleration at both ends for any θ: the move still starts and ends at rest
+with a continuous input; K = 4 spans exactly the paper's 9th-order hump) and
+e = s²(1 − s)² for a sinusoid (zero position and velocity: the start state is
+unchanged, but the correction acts on the input from t = 0, where a sine that
+starts in motion needs it). The loss is a sum of squares ``|r(θ)|²``
+(``residuals``), dimensionless:
 
 * ``w_plan``: squared violation of ``[δ, û − δ]`` by the planned input
   (δ = ``margin``·û), averaged over the samples;
@@ -21,6 +26,11 @@ which has zero position, velocity and acceleration at both ends for any θ
 * ``w_end``: for quintic moves, the plan's final-state error (the qx slave
   must arrive at q_end, at rest);
 * ``w_reg``: ``|θ|²``.
+
+The optimiser: ``adam_iter`` steps of an optax optimiser (Adam by default),
+which find the basin from far away, then Levenberg–Marquardt on ``r(θ)``
+(Jacobian by forward mode, K tangents), which finishes in a few steps where
+Adam creeps or oscillates between the two input bounds.
 
 Refinement runs at a coarser step (``RefineConfig.dt``) and stops for each
 task as soon as its plan is feasible and tracked; the result is then
@@ -55,41 +65,68 @@ class RefineConfig(NamedTuple):
     Attributes:
         optimizer: name of an optax optimizer taking a learning rate (``adam``).
         learning_rate: its step size (θ is dimensionless).
-        max_iter: largest number of gradient steps.
-        basis: number K of correction basis functions.
+        adam_iter: steps of that optimizer before Levenberg–Marquardt takes over.
+        max_iter: largest number of steps in all (optimizer steps, then LM trial steps).
+        basis: number K of correction basis functions (``config_for`` picks it per task).
         dt: step [s] of the plan and rollout inside the loss.
         margin: target distance δ from the input bounds, as a fraction of û.
         track_tol: closed-loop max task-space error that counts as tracked [m, rad].
-        w_plan, w_cl, w_track, w_end, w_reg: loss weights.
+        w_plan, w_cl, w_track, w_end, w_reg: loss weights. The closed-loop ones are small: while
+            the plan leaves U the saturated rollout drifts off (errors of 0.1 rad), and with
+            weights 1e2 and 1 its error dominated the loss and stalled the refinement of a 2 Hz
+            sine (measured: loss stuck at 24, 40 steps); with 1 and 1e-3 the plan terms lead, and
+            once the plan is inside U the closed loop tracks it (errors ~1e-9 m).
     """
 
     optimizer: str = "adam"
     learning_rate: float = 0.2
+    adam_iter: int = 10
     max_iter: int = 60
     basis: int = 6
     dt: float = 2.5e-4
     margin: float = 0.02
     track_tol: float = 1e-4
     w_plan: float = 1e3
-    w_cl: float = 1e2
-    w_track: float = 1.0
+    w_cl: float = 1.0
+    w_track: float = 1e-3
     w_end: float = 1.0
     w_reg: float = 1e-6
 
 
-def correction(theta: Array, duration: Array) -> planning.TimeFn:
-    """The qy correction δqy(t) [m] for coefficients θ, f64[K]."""
+SINE_BASIS_PER_PERIOD = 6
+"""Correction basis functions per period of a sinusoid (``config_for``): the input violations
+of a sine recur every period, and a global basis must resolve each of them."""
+
+
+def basis_for(profile: str, duration: float, freq: float = 0.0) -> int:
+    """The correction's K for one task: 6 for a quintic; for a sine of f Hz over T s,
+    ``max(12, ⌈6 f T⌉)`` (at least six per period)."""
+    if profile == "sine":
+        return max(12, int(np.ceil(SINE_BASIS_PER_PERIOD * freq * duration)))
+    return RefineConfig().basis
+
+
+def config_for(tasks: list[tuple[str, float, float]], **overrides) -> RefineConfig:
+    """A ``RefineConfig`` whose basis fits every task ``(profile, duration [s], freq [Hz])`` of a batch
+    (the largest ``basis_for``); ``overrides`` replace other fields."""
+    return RefineConfig(**{"basis": max(basis_for(*t) for t in tasks), **overrides})
+
+
+def correction(theta: Array, duration: Array, kind: Array = 0) -> planning.TimeFn:
+    """The qy correction δqy(t) [m] for coefficients θ, f64[K], of a quintic (kind 0) or sine (kind 1)."""
     def f(t):
         s = jnp.clip(t / duration, 0.0, 1.0)
-        return CORRECTION_SCALE * s**3 * (1.0 - s) ** 3 * planning.chebyshev_eval(theta, 2.0 * s - 1.0)
+        b = s * (1.0 - s)
+        envelope = jnp.where(kind == 0, b**3, b**2)
+        return CORRECTION_SCALE * envelope * planning.chebyshev_eval(theta, 2.0 * s - 1.0)
 
     return f
 
 
 def _violation(u: Array, lo: Array, hi: Array) -> Array:
-    """Mean squared violation of ``[lo, hi]``, normalised by ``hi − lo`` (smooth; zero inside)."""
+    """Violations of ``[lo, hi]`` below and above, normalised by ``hi − lo``, flattened (zero inside)."""
     w = hi - lo
-    return jnp.mean(jax.nn.relu((lo - u) / w) ** 2 + jax.nn.relu((u - hi) / w) ** 2)
+    return jnp.concatenate([jax.nn.relu((lo - u) / w).ravel(), jax.nn.relu((u - hi) / w).ravel()])
 
 
 class LossAux(NamedTuple):
@@ -110,28 +147,39 @@ class LossAux(NamedTuple):
     success: Array
 
 
-def loss(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfig, steps: int) -> tuple[Array, LossAux]:
-    """The refinement loss of one task and its diagnostics (see the module docstring)."""
-    pl = planning.plan_spec(p, spec, correction(theta, spec.duration), steps=steps)
+def residuals(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfig,
+              steps: int) -> tuple[Array, LossAux]:
+    """The residual vector r(θ) of one task, with ``loss = |r|²`` (module docstring), and its diagnostics.
+
+    ``r`` stacks, each scaled so that its squares sum to its loss term: the planned and the
+    (unsaturated) closed-loop inputs' violations of ``[δ, û − δ]`` per sample (their means,
+    times ``w_plan`` and ``w_cl``), the scaled closed-loop errors (their mean, times
+    ``w_track``), the quintic's final-state error (times ``w_end``) and ``√w_reg θ``.
+    """
+    pl = planning.plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
     dt = spec.duration / steps
     gains = control.Gains()
     cl = simulate.closed_loop(p, gains, pl.q[0], pl.qd[0], pl.ref, dt)
     raw = jax.vmap(lambda q, qd, a, b, c: control.pfl_input(p, gains, q, qd, control.Reference(a, b, c), False))(
         cl.q, cl.qd, *pl.ref)
     d = cfg.margin * p.u_max
-    v_plan = _violation(pl.u, d, p.u_max - d)
-    v_cl = _violation(raw, d, p.u_max - d)
-    err = (cl.q - pl.q) / _Q_SCALE
-    track = jnp.mean(err**2)
-    end = jnp.where(spec.kind == 0,
-                    jnp.sum(((pl.q[-1] - spec.q_end) / _Q_SCALE) ** 2) + jnp.sum((pl.qd[-1] / _Q_SCALE) ** 2),
+    r_plan = _violation(pl.u, d, p.u_max - d) / np.sqrt(pl.u.size)
+    r_cl = _violation(raw, d, p.u_max - d) / np.sqrt(raw.size)
+    err = ((cl.q - pl.q) / _Q_SCALE).ravel() / np.sqrt(cl.q.size)
+    end = jnp.where(spec.kind == 0, jnp.concatenate([(pl.q[-1] - spec.q_end) / _Q_SCALE, pl.qd[-1] / _Q_SCALE]),
                     0.0)
-    total = (cfg.w_plan * v_plan + cfg.w_cl * v_cl + cfg.w_track * track + cfg.w_end * end
-             + cfg.w_reg * jnp.sum(theta**2))
+    r = jnp.concatenate([np.sqrt(cfg.w_plan) * r_plan, np.sqrt(cfg.w_cl) * r_cl, np.sqrt(cfg.w_track) * err,
+                         np.sqrt(cfg.w_end) * end, np.sqrt(cfg.w_reg) * theta])
     rep = planning.feasibility(p, pl)
     track_max = jnp.max(jnp.abs(cl.q - pl.q))
-    ok = rep.feasible & (track_max < cfg.track_tol) & jnp.isfinite(total)
-    return total, LossAux(v_plan, v_cl, track_max, end, ok)
+    ok = rep.feasible & (track_max < cfg.track_tol) & jnp.all(jnp.isfinite(r))
+    return r, LossAux(jnp.sum(r_plan**2), jnp.sum(r_cl**2), track_max, jnp.sum(end**2), ok)
+
+
+def loss(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfig, steps: int) -> tuple[Array, LossAux]:
+    """The refinement loss ``|residuals|²`` of one task and its diagnostics."""
+    r, aux = residuals(p, spec, theta, cfg, steps)
+    return jnp.sum(r**2), aux
 
 
 class RefineResult(NamedTuple):
@@ -179,14 +227,20 @@ def _make_step(p: Params, cfg: RefineConfig, steps: int):
         return theta_new, new_state, val, aux, g
 
     check = jax.jit(jax.vmap(lambda th, sp: loss(p, sp, th, cfg, steps)))
-    return opt, jax.jit(jax.vmap(one)), check
+
+    def with_res(theta, spec):
+        r, aux = residuals(p, spec, theta, cfg, steps)
+        return r, (r, aux)
+
+    jac = jax.jit(jax.vmap(jax.jacfwd(with_res, has_aux=True)))
+    return opt, jax.jit(jax.vmap(one)), check, jac
 
 
 _STEP_CACHE: dict = {}
 
 
 def _compiled(p: Params, cfg: RefineConfig, steps: int):
-    key = (p, cfg, steps)
+    key = (p, cfg._replace(adam_iter=0, max_iter=0), steps)  # the iteration counts do not change the code
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = _make_step(p, cfg, steps)
     return _STEP_CACHE[key]
@@ -203,12 +257,23 @@ def compiled_check(p: Params, cfg: RefineConfig, steps: int):
     return _compiled(p, cfg, steps)[2]
 
 
+def compiled_jacobian(p: Params, cfg: RefineConfig, steps: int):
+    """The jitted, vmapped ``(θ, specs) ↦ (∂r/∂θ, (r, aux))`` of ``residuals`` (forward mode), cached likewise."""
+    return _compiled(p, cfg, steps)[3]
+
+
 STEP_LANES = 8
 """Most tasks per vmapped gradient step. On the XLA CPU backend (measured before band plans
 used exact derivative series, when steps were about 4× slower) a 1-lane step of a 0.5 s task
 took 0.93 s and an 8-lane one 4.6 s (1.6x per task), but a 100-lane step stalled twice (the
 process sat idle in a futex wait for minutes) and a 32-lane one did not finish in 3 min; chunks
 of 8 keep most of the gain."""
+
+LM_LAMBDA0 = 1e-2
+"""Levenberg–Marquardt's first damping, relative to ``diag(JᵀJ)``."""
+
+LM_LAMBDA_MAX = 1e10
+"""LM gives up on a task (stalled) once its damping grows past this."""
 
 
 def _bucket(k: int, b: int) -> int:
@@ -220,9 +285,28 @@ def _take(tree, idx):
     return jax.tree_util.tree_map(lambda x: x[idx], tree)
 
 
+def _chunks(active: np.ndarray, b: int):
+    """The active task indices in calls of at most ``STEP_LANES``, each padded to a bucket:
+    yields ``(tasks, padded indices)``."""
+    for part in np.array_split(active, -(-len(active) // STEP_LANES)):
+        k = len(part)
+        yield part, np.concatenate([part, np.full(_bucket(k, min(b, STEP_LANES)) - k, part[0])])
+
+
+def _lm_solve(jm: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
+    """The Levenberg–Marquardt step ``−(JᵀJ + λ diag(JᵀJ))⁻¹ Jᵀr``."""
+    h, g = jm.T @ jm, jm.T @ r
+    d = np.diag(h) + 1e-12 * max(float(np.max(np.diag(h))), 1e-300)
+    return np.linalg.solve(h + lam * np.diag(d), -g)
+
+
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
                  theta0: Array | None = None, quiet: bool = True) -> RefineResult:
-    """Refine a batch of tasks with vmapped, jitted gradient steps (``STEP_LANES`` tasks per call).
+    """Refine a batch of tasks with vmapped, jitted steps (``STEP_LANES`` tasks per call).
+
+    ``cfg.adam_iter`` optimizer steps, then Levenberg–Marquardt trial steps up to
+    ``cfg.max_iter`` in all, each task with its own damping; every task stops at its
+    first success (or when LM stalls).
 
     Args:
         p: model parameters.
@@ -249,34 +333,82 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     loss_h[:, 0], viol_h[:, 0] = np.asarray(val), np.asarray(aux.plan_violation)
     done = np.asarray(aux.success).copy()
     iters[done] = 0
-    for it in range(cfg.max_iter + 1):
+    adam_iter = min(cfg.adam_iter, cfg.max_iter)
+    best, best_val = np.asarray(theta).copy(), np.where(np.isfinite(np.asarray(val)), np.asarray(val), np.inf)
+    for it in range(adam_iter + 1):
         bar.update(1, f"{int(done.sum())}/{b} feasible")
         if done.all():
-            bar.update(cfg.max_iter - it, f"{b}/{b} feasible")  # stopped early: the bar ends full
             break
         # The step evaluates the loss at θ_it and moves to θ_it+1 (a task that succeeds at θ_it
-        # is not moved). Only the active tasks run, at most STEP_LANES per call, each call
-        # padded to a power-of-two bucket.
-        all_active = np.nonzero(~done)[0]
-        for active in np.array_split(all_active, -(-len(all_active) // STEP_LANES)):
+        # is not moved). Only the active tasks run.
+        for active, idx in _chunks(np.nonzero(~done)[0], b):
             k = len(active)
-            idx = np.concatenate([active, np.full(_bucket(k, min(b, STEP_LANES)) - k, active[0])])
             th, st, val, aux, _ = step(theta[idx], _take(state, idx), _take(specs, idx),
                                        jnp.zeros(len(idx), bool))
             loss_h[active, it], viol_h[active, it] = np.asarray(val)[:k], np.asarray(aux.plan_violation)[:k]
             succ = np.asarray(aux.success)[:k]
             iters[active[succ]] = it
             done[active[succ]] = True
-            if it < cfg.max_iter:  # the last iterate is the one evaluated, not one more step
+            better = np.asarray(val)[:k] < best_val[active]
+            best_val[active[better]] = np.asarray(val)[:k][better]
+            best[active[better]] = np.asarray(theta)[active[better]]
+            if it < adam_iter:  # the last iterate is the one evaluated, not one more step
                 theta = theta.at[active].set(th[:k])
                 state = jax.tree_util.tree_map(lambda x, n: x.at[active].set(n[:k]), state, st)
+    if not done.all() and cfg.max_iter > adam_iter:
+        # LM from each unfinished task's best iterate so far (Adam's loss need not fall monotonically).
+        start = np.where(done[:, None], np.asarray(theta), best)
+        theta = _levenberg_marquardt(p, specs, cfg, steps, start, done, iters, loss_h, viol_h, adam_iter, bar)
+    bar.update(cfg.max_iter + 1 - bar.done, f"{int(done.sum())}/{b} feasible")  # the bar ends full
     bar.close()
     return RefineResult(np.asarray(theta), iters, loss_h, viol_h, done, time.perf_counter() - t0)
 
 
+def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_h, it0, bar) -> np.ndarray:
+    """LM trial steps ``it0 + 1 … max_iter`` for the tasks not ``done`` (updated in place, as are
+    ``iters`` and the histories); each task keeps its own damping and Jacobian. Returns θ."""
+    b = len(done)
+    res_fn = compiled_jacobian(p, cfg, steps)
+    check = compiled_check(p, cfg, steps)
+    lam = np.full(b, LM_LAMBDA0)
+    jac: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # task → (J, r, |r|²) at its θ
+    stalled = np.zeros(b, bool)
+    for it in range(it0 + 1, cfg.max_iter + 1):
+        live = np.nonzero(~done & ~stalled)[0]
+        if not len(live):
+            break
+        need = np.array([k for k in live if k not in jac], int)
+        if len(need):
+            for part, idx in _chunks(need, b):
+                j, (r, _) = res_fn(jnp.asarray(theta[idx]), _take(specs, idx))
+                j, r = np.asarray(j), np.asarray(r)
+                for n, k in enumerate(part):
+                    jac[k] = (j[n], r[n], float(r[n] @ r[n]))
+        trial = theta.copy()
+        for k in live:
+            trial[k] = theta[k] + _lm_solve(jac[k][0], jac[k][1], lam[k])
+        for part, idx in _chunks(live, b):
+            val, aux = check(jnp.asarray(trial[idx]), _take(specs, idx))
+            val, n = np.asarray(val), len(part)
+            succ, viol = np.asarray(aux.success)[:n], np.asarray(aux.plan_violation)[:n]
+            for m, k in enumerate(part):
+                if np.isfinite(val[m]) and val[m] < jac[k][2]:  # accepted
+                    theta[k], lam[k] = trial[k], max(lam[k] / 3.0, 1e-12)
+                    del jac[k]
+                    loss_h[k, it], viol_h[k, it] = val[m], viol[m]
+                    if succ[m]:
+                        done[k], iters[k] = True, it
+                else:  # rejected: more damping, same Jacobian
+                    lam[k] *= 4.0
+                    stalled[k] = lam[k] > LM_LAMBDA_MAX
+                    loss_h[k, it], viol_h[k, it] = loss_h[k, it - 1], viol_h[k, it - 1]
+        bar.update(1, f"{int(done.sum())}/{b} feasible (LM)")
+    return theta
+
+
 @functools.partial(jax.jit, static_argnums=(3,))
 def _verify_plan(p: Params, spec: planning.TaskSpec, theta: Array, steps: int) -> planning.Plan:
-    return planning.plan_spec(p, spec, correction(theta, spec.duration), steps=steps)
+    return planning.plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
 
 
 def verify(p: Params, spec: planning.TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):

@@ -66,6 +66,12 @@ def run_random(p, spec, T):
     return bool(res.report.feasible) and emax < TRACK_TOL, res.iterations, res.wall_time_s, res.report
 
 
+def gradient_config(t, cfg):
+    """The task's refinement settings: ``cfg`` with the correction basis ``refine.basis_for`` picks."""
+    _, prof, _, b, T, _ = t
+    return cfg._replace(basis=refine.basis_for(prof, T, b if prof == "sine" else 0.0))
+
+
 def run_gradient(p, spec, cfg):
     r = refine.refine_batch(p, refine.stack([spec]), cfg)
     pl, rep, cl, emax, _, u_ok = refine.verify(p, spec, r.theta[0])
@@ -157,7 +163,7 @@ def batch_phase(p, ws, n, cfg, out):
         res[name] = (median_time(fb, 3), median_time(fs, 3))
     # Whole refinements (compile first: the batch's buckets and the one-lane ones).
     refine.refine_batch(p, bspecs, cfg)
-    refine.refine_batch(p, ones[0], cfg._replace(max_iter=1), theta0=np.full((1, cfg.basis), 25.0))
+    refine.refine_batch(p, ones[0], cfg._replace(adam_iter=1, max_iter=2), theta0=np.full((1, cfg.basis), 25.0))
     t0 = time.perf_counter()
     rb = refine.refine_batch(p, bspecs, cfg)
     t_batch = time.perf_counter() - t0
@@ -205,14 +211,18 @@ def main():
     tasks = suite(ws, rng)
     specs = [spec_of(p, ws, t) for t in tasks]
     # Warm-up: compile each step count once for both methods.
-    for T in sorted({t[4] for t in tasks}):
-        k = next(i for i, t in enumerate(tasks) if t[4] == T)
-        run_random(p, specs[k], T)
-        run_gradient(p, specs[k], cfg)
+    # Warm-up: compile each (step count, basis) once for both methods, with all three phases
+    # (forward check, Adam step, LM Jacobian) run from a correction far from feasible.
+    for key in sorted({(t[4], gradient_config(t, cfg).basis) for t in tasks}):
+        k = next(i for i, t in enumerate(tasks) if (t[4], gradient_config(t, cfg).basis) == key)
+        run_random(p, specs[k], key[0])
+        c = gradient_config(tasks[k], cfg)
+        refine.refine_batch(p, refine.stack([specs[k]]), c._replace(adam_iter=1, max_iter=2),
+                            theta0=np.full((1, c.basis), 25.0))
     rows = []
     for t, spec in zip(tasks, specs):
         rr = run_random(p, spec, t[4])
-        gg = run_gradient(p, spec, cfg)
+        gg = run_gradient(p, spec, gradient_config(t, cfg))
         rows.append({"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
                      "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
                      "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
@@ -231,7 +241,7 @@ def main():
     solvable = [r for r in rows if r["random_ok"] or r["gradient_ok"]]
     lines = [f"dejax bench_refine: {len(rows)} tasks, band parametrization; success = u in U and closed-loop "
              f"max error < {TRACK_TOL:g}; random retry max_iter={RETRY_MAX_ITER}, gradient max_iter={cfg.max_iter} "
-             f"(Adam, lr {cfg.learning_rate})",
+             f"(Adam {cfg.adam_iter} steps, lr {cfg.learning_rate}, then Levenberg-Marquardt)",
              f"{'class':14s} {'n':>3s} {'random ok':>9s} {'gradient ok':>11s} {'med s rnd':>9s} {'med s grad':>10s} "
              f"{'med it rnd':>10s} {'med it grad':>11s}"]
     for c in classes + ["all"]:
