@@ -210,30 +210,37 @@ def main():
     rng = np.random.default_rng(20261215)
     tasks = suite(ws, rng)
     specs = [spec_of(p, ws, t) for t in tasks]
-    # Warm-up: compile each step count once for both methods.
-    # Warm-up: compile each (step count, basis) once for both methods, with all three phases
-    # (forward check, Adam step, LM Jacobian) run from a correction far from feasible.
-    for key in sorted({(t[4], gradient_config(t, cfg).basis) for t in tasks}):
-        k = next(i for i, t in enumerate(tasks) if (t[4], gradient_config(t, cfg).basis) == key)
-        run_random(p, specs[k], key[0])
-        c = gradient_config(tasks[k], cfg)
-        refine.refine_batch(p, refine.stack([specs[k]]), c._replace(adam_iter=1, max_iter=2),
+    # Tasks run grouped by (duration, basis): each group is compiled once first, for both
+    # methods and all three refinement phases (forward check, Adam step, LM Jacobian, from a
+    # correction far from feasible), so every timed run is warm. The compiled code is dropped
+    # after each group: all of it at once exhausted the process's memory maps (LLVM "Cannot
+    # allocate memory") on this 2-core box.
+    keys = [(t[4], gradient_config(t, cfg).basis) for t in tasks]
+    rows = [None] * len(tasks)
+    for key in sorted(set(keys)):
+        group = [i for i, k in enumerate(keys) if k == key]
+        run_random(p, specs[group[0]], key[0])
+        c = gradient_config(tasks[group[0]], cfg)
+        refine.refine_batch(p, refine.stack([specs[group[0]]]), c._replace(adam_iter=1, max_iter=2),
                             theta0=np.full((1, c.basis), 25.0))
-    rows = []
-    for t, spec in zip(tasks, specs):
-        rr = run_random(p, spec, t[4])
-        gg = run_gradient(p, spec, gradient_config(t, cfg))
-        rows.append({"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
-                     "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
-                     "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
-                     "gradient_ok": gg[0], "gradient_iter": gg[1], "gradient_s": gg[2],
-                     "gradient_margin_N": float(gg[3].margin), "gradient_worst_t": float(gg[3].worst_time),
-                     "diverged": bool(rr[3].diverged) or bool(gg[3].diverged),
-                     "gradient_loss": [x for x in gg[4].loss_history[0] if np.isfinite(x)]})
-        r = rows[-1]
-        print(f"{r['class']:14s} {r['task']:38s} random {r['random_ok']!s:5s} {r['random_iter']:3d} "
-              f"{r['random_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} {r['gradient_iter']:3d} "
-              f"{r['gradient_s']:7.2f}s", flush=True)
+        for i in group:
+            t, spec = tasks[i], specs[i]
+            rr = run_random(p, spec, t[4])
+            gg = run_gradient(p, spec, gradient_config(t, cfg))
+            rows[i] = {"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
+                       "basis": c.basis,
+                       "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
+                       "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
+                       "gradient_ok": gg[0], "gradient_iter": gg[1], "gradient_s": gg[2],
+                       "gradient_margin_N": float(gg[3].margin), "gradient_worst_t": float(gg[3].worst_time),
+                       "diverged": bool(rr[3].diverged) or bool(gg[3].diverged),
+                       "gradient_loss": [x for x in gg[4].loss_history[0] if np.isfinite(x)]}
+            r = rows[i]
+            print(f"{r['class']:14s} {r['task']:38s} K={c.basis:2d} random {r['random_ok']!s:5s} "
+                  f"{r['random_iter']:3d} {r['random_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} "
+                  f"{r['gradient_iter']:3d} {r['gradient_s']:7.2f}s", flush=True)
+        refine._STEP_CACHE.clear()
+        jax.clear_caches()
 
     # Table.
     classes = sorted({r["class"] for r in rows})
