@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import model, planning, simulate
+from . import _lm, model, planning, simulate
 from ._progress import Progress
 from .model import Array, Params
 
@@ -418,12 +418,6 @@ class CrossingResult(NamedTuple):
     wall_time_s: float
 
 
-LM_LAMBDA0 = 1e-2
-"""Levenberg–Marquardt's first damping, relative to ``diag(JᵀJ)``."""
-
-LM_LAMBDA_MAX = 1e10
-"""LM gives up (stalled) once its damping grows past this."""
-
 
 def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), theta0: Array | None = None,
              quiet: bool = True) -> CrossingResult:
@@ -479,26 +473,25 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
         # Levenberg–Marquardt from the best Adam iterate, on r(θ) with loss = |r|².
         x = jnp.asarray(best[1])
         jac, (r, aux) = jac_fn(x, task)
-        f, lam = float(r @ r), LM_LAMBDA0
-        while it < cfg.max_iter and lam <= LM_LAMBDA_MAX and np.isfinite(f):
-            jm = np.asarray(jac).reshape(r.shape[0], -1)
-            h, g = jm.T @ jm, jm.T @ np.asarray(r)
-            d = np.diag(h) + 1e-12 * np.max(np.diag(h))
-            dx = np.linalg.solve(h + lam * np.diag(d), -g).reshape(x.shape)
+        f, lam = float(r @ r), _lm.LAMBDA0
+        while it < cfg.max_iter and lam <= _lm.LAMBDA_MAX and np.isfinite(f):
+            dx = _lm.step(np.asarray(jac).reshape(r.shape[0], -1), np.asarray(r), lam).reshape(x.shape)
+            if not np.isfinite(dx).all():  # the Jacobian overflowed (a diverged rollout): stalled
+                break
             r_new, aux_new = res_fn(x + dx, task)
             f_new = float(r_new @ r_new)
             it += 1
             record(f_new, aux_new)
             bar.update(1, f"loss {min(f, f_new):.3g} (LM)")
             if np.isfinite(f_new) and f_new < f:
-                x, f, lam = x + dx, f_new, max(lam / 3.0, 1e-12)
+                x, f, lam = x + dx, f_new, _lm.accepted(lam)
                 best = (f, x)
                 if bool(aux_new.success):
                     success = True
                     break
                 jac, (r, aux) = jac_fn(x, task)
             else:
-                lam *= 4.0
+                lam = _lm.rejected(lam)
     bar.update(cfg.max_iter - bar.done)
     bar.close()
     return CrossingResult(np.asarray(best[1]), success, it, adam_steps, {k: np.asarray(v) for k, v in hist.items()},

@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import control, planning, simulate
+from . import _lm, control, planning, simulate
 from ._progress import Progress
 from .model import Array, Params
 
@@ -187,7 +187,7 @@ class RefineResult(NamedTuple):
 
     Attributes:
         theta: final correction coefficients, f64[B, K].
-        iterations: gradient steps taken until success (or ``max_iter``), i64[B].
+        iterations: steps taken until success (or ``max_iter``): optimizer steps, then LM trial steps, i64[B].
         loss_history, violation_history: loss and planned-input violation per
             iteration, f64[B, max_iter + 1] (NaN after a task stopped).
         success_refine: success at the refinement step ``cfg.dt``, bool[B].
@@ -269,12 +269,6 @@ took 0.93 s and an 8-lane one 4.6 s (1.6x per task), but a 100-lane step stalled
 process sat idle in a futex wait for minutes) and a 32-lane one did not finish in 3 min; chunks
 of 8 keep most of the gain."""
 
-LM_LAMBDA0 = 1e-2
-"""Levenberg–Marquardt's first damping, relative to ``diag(JᵀJ)``."""
-
-LM_LAMBDA_MAX = 1e10
-"""LM gives up on a task (stalled) once its damping grows past this."""
-
 
 def _bucket(k: int, b: int) -> int:
     """Lanes to run for k active tasks of b: the next power of two (at most b), so few shapes compile."""
@@ -291,13 +285,6 @@ def _chunks(active: np.ndarray, b: int):
     for part in np.array_split(active, -(-len(active) // STEP_LANES)):
         k = len(part)
         yield part, np.concatenate([part, np.full(_bucket(k, min(b, STEP_LANES)) - k, part[0])])
-
-
-def _lm_solve(jm: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
-    """The Levenberg–Marquardt step ``−(JᵀJ + λ diag(JᵀJ))⁻¹ Jᵀr``."""
-    h, g = jm.T @ jm, jm.T @ r
-    d = np.diag(h) + 1e-12 * max(float(np.max(np.diag(h))), 1e-300)
-    return np.linalg.solve(h + lam * np.diag(d), -g)
 
 
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
@@ -370,7 +357,7 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
     b = len(done)
     res_fn = compiled_jacobian(p, cfg, steps)
     check = compiled_check(p, cfg, steps)
-    lam = np.full(b, LM_LAMBDA0)
+    lam = np.full(b, _lm.LAMBDA0)
     jac: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # task → (J, r, |r|²) at its θ
     stalled = np.zeros(b, bool)
     for it in range(it0 + 1, cfg.max_iter + 1):
@@ -386,21 +373,26 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
                     jac[k] = (j[n], r[n], float(r[n] @ r[n]))
         trial = theta.copy()
         for k in live:
-            trial[k] = theta[k] + _lm_solve(jac[k][0], jac[k][1], lam[k])
+            dx = _lm.step(jac[k][0], jac[k][1], lam[k])
+            stalled[k] = not np.isfinite(dx).all()  # the Jacobian overflowed: no step will come
+            trial[k] = theta[k] + np.nan_to_num(dx)
+        live = live[~stalled[live]]
+        if not len(live):
+            break
         for part, idx in _chunks(live, b):
             val, aux = check(jnp.asarray(trial[idx]), _take(specs, idx))
             val, n = np.asarray(val), len(part)
             succ, viol = np.asarray(aux.success)[:n], np.asarray(aux.plan_violation)[:n]
             for m, k in enumerate(part):
                 if np.isfinite(val[m]) and val[m] < jac[k][2]:  # accepted
-                    theta[k], lam[k] = trial[k], max(lam[k] / 3.0, 1e-12)
+                    theta[k], lam[k] = trial[k], _lm.accepted(lam[k])
                     del jac[k]
                     loss_h[k, it], viol_h[k, it] = val[m], viol[m]
                     if succ[m]:
                         done[k], iters[k] = True, it
                 else:  # rejected: more damping, same Jacobian
-                    lam[k] *= 4.0
-                    stalled[k] = lam[k] > LM_LAMBDA_MAX
+                    lam[k] = _lm.rejected(lam[k])
+                    stalled[k] = lam[k] > _lm.LAMBDA_MAX
                     loss_h[k, it], viol_h[k, it] = loss_h[k, it - 1], viol_h[k, it - 1]
         bar.update(1, f"{int(done.sum())}/{b} feasible (LM)")
     return theta
