@@ -113,9 +113,11 @@ def config_for(tasks: list[tuple[str, float, float]], **overrides) -> RefineConf
 
 
 def correction(theta: Array, duration: Array, kind: Array = 0) -> planning.TimeFn:
-    """The qy correction δqy(t) [m] for coefficients θ, f64[K], of a quintic (kind 0) or sine (kind 1)."""
+    """The qy correction δqy(t) [m], 0 ≤ t ≤ T, for coefficients θ, f64[K], of a quintic (kind 0) or sine
+    (kind 1). ``s = t/T`` is not clipped: a clip's derivative at its bound is ½ in JAX, which made
+    the sine's δq̈y(0) a quarter of its value."""
     def f(t):
-        s = jnp.clip(t / duration, 0.0, 1.0)
+        s = t / duration
         b = s * (1.0 - s)
         envelope = jnp.where(kind == 0, b**3, b**2)
         return CORRECTION_SCALE * envelope * planning.chebyshev_eval(theta, 2.0 * s - 1.0)
