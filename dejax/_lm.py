@@ -17,6 +17,7 @@ REJECT_FACTOR = 4.0
 """Damping factor after a rejected step."""
 
 LAMBDA_MIN = 1e-12
+"""The smallest damping (LM stays a damped Gauss–Newton step)."""
 
 
 def step(jm: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
