@@ -74,8 +74,9 @@ class RefineConfig(NamedTuple):
         w_plan, w_cl, w_track, w_end, w_reg: loss weights. The closed-loop ones are small: while
             the plan leaves U the saturated rollout drifts off (errors of 0.1 rad), and with
             weights 1e2 and 1 its error dominated the loss and stalled the refinement of a 2 Hz
-            sine (measured: loss stuck at 24, 40 steps); with 1 and 1e-3 the plan terms lead, and
-            once the plan is inside U the closed loop tracks it (errors ~1e-9 m).
+            sine (measured: loss stuck at 24, 40 steps; with 1 and 1e-3 it reached U in 19, both
+            before the fix of ``correction``'s clip); with them the plan terms lead, and once the
+            plan is inside U the closed loop tracks it (errors ~1e-9 m).
     """
 
     optimizer: str = "adam"
