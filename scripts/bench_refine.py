@@ -226,7 +226,7 @@ def main():
         for i in group:
             t, spec = tasks[i], specs[i]
             rr = run_random(p, spec, t[4])
-            gg = run_gradient(p, spec, gradient_config(t, cfg))
+            gg = run_gradient(p, spec, c)  # every task of the group has the group's basis
             rows[i] = {"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
                        "basis": c.basis,
                        "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
