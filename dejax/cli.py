@@ -126,7 +126,18 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
         if not (lo - tol <= val <= hi + tol):
             raise UserError(f"{name} = {np.degrees(val):.3f} deg is outside the workspace's range "
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
+    if parametrization == "auto" and method == "random":
+        parametrization = "band"  # the retry has no input-space variant
     with _user_errors():
+        if parametrization == "auto":
+            from . import crossing
+
+            sine = profile == "sine"
+            iters = {} if max_iter is None else {"max_iter": max_iter}
+            cfg = refine.config_for([(profile, duration, b if sine else 0.0)], **iters)
+            input_cfg = crossing.default_config(profile, a if sine else 0.0, duration)._replace(**iters)
+            return refine.auto_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
+                                    cfg, input_cfg, quiet=quiet)
         if parametrization == "input":
             if method != "gradient":
                 raise UserError("--parametrization input tunes the inputs by gradient descent; "
@@ -204,7 +215,7 @@ def cmd_plan(args) -> int:
                                             "parametrization": args.parametrization}})
     fig = pathlib.Path(args.out).with_suffix(".png")
     plots.plot_trajectory(r, p, fig, title=f"{profile} {a} {b} over {args.duration} s "
-                                           f"({args.parametrization}, {args.method})")
+                                           f"({r.parametrization}, {args.method})")
     if r.history is not None:
         plots.plot_refine_history(r.history, pathlib.Path(args.out).with_name(pathlib.Path(args.out).stem
                                                                               + "_loss.png"),
@@ -258,8 +269,9 @@ def _plan_batch(args, p) -> int:
 
     from . import io, planning, refine
 
-    if args.method != "gradient" or args.parametrization != "band":
-        raise UserError("--batch runs gradient refinement of the band parametrization (the defaults)")
+    if args.method != "gradient" or args.parametrization not in ("band", "auto"):
+        raise UserError("--batch runs gradient refinement of the band parametrization (--method gradient, "
+                        "--parametrization band or auto, the defaults)")
     tasks = _read_tasks(args.batch)
     with _user_errors():
         io.check_writable(args.out)
@@ -455,11 +467,13 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--method", choices=["gradient", "random"], default="gradient",
                     help="gradient (default): optax refinement of the qy correction through differentiable "
                          "closed-loop rollouts; random: the paper's random hump retry")
-    pp.add_argument("--parametrization", choices=list(PARAMETRIZATIONS) + ["input"], default="band",
-                    help="band (default): qy and alpha along the band's exact centreline, walked in qx; "
-                         "paper: alpha planned, qy = P10(alpha) fitted over the equilibria; input: the DEA "
-                         "inputs planned inside U and q from the forward dynamics (crosses the unstable "
-                         "middle; --method gradient only)")
+    pp.add_argument("--parametrization", choices=["auto"] + list(PARAMETRIZATIONS) + ["input"], default="auto",
+                    help="auto (default): with --method gradient, input for a task whose alpha range holds the "
+                         "straight pose (0 deg), else band, then input if the band plan is not feasible and "
+                         "tracked (with --method random: band; with --batch: band); band: qy and alpha along "
+                         "the band's exact centreline, walked in qx; paper: alpha planned, qy = P10(alpha) "
+                         "fitted over the equilibria; input: the DEA inputs planned inside U and q from the "
+                         "forward dynamics (crosses the unstable middle; --method gradient only)")
     pp.add_argument("--max-iter", type=int, default=None,
                     help="iterations: random humps (default 50), gradient refinement steps: Adam, then "
                          "Levenberg-Marquardt (default 60) or, with "
@@ -479,12 +493,51 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _compilation_cache() -> str | None:
+    """Keep compiled XLA programs between runs, so that a second ``dejax plan`` does not compile again.
+
+    The folder is ``$DEJAX_CACHE_DIR`` (empty: off), else ``$XDG_CACHE_HOME/dejax/xla`` or
+    ``~/.cache/dejax/xla``, with one subfolder per machine type and CPU feature set (a shared home
+    on a cluster with mixed nodes must not load code built for another CPU). A cache set through
+    JAX's own ``JAX_COMPILATION_CACHE_DIR`` is left as it is. Returns the folder, or None if off or
+    not writable (then every run compiles, as without a cache).
+    """
+    import hashlib
+    import os
+    import platform
+
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    root = os.environ.get("DEJAX_CACHE_DIR")
+    if root is None:
+        root = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "dejax", "xla")
+    if not root:
+        return None
+    try:
+        flags = next((ln for ln in open("/proc/cpuinfo") if ln.startswith("flags")), "")
+    except OSError:
+        flags = ""
+    tag = hashlib.sha1(f"{platform.machine()} {platform.processor()} {flags}".encode()).hexdigest()[:12]
+    folder = os.path.join(root, f"{platform.machine()}-{tag}")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        return None
+    if not os.access(folder, os.W_OK):
+        return None
+    jax.config.update("jax_compilation_cache_dir", folder)
+    return folder
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.command is None:
         ap.print_help()
         return 0
+    _compilation_cache()
     try:
         return args.func(args)
     except UserError as exc:

@@ -347,33 +347,42 @@ def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration:
     else:
         n, dt = steps, duration / steps
     ts = jnp.arange(n + 1) * dt
+    # The jet depends on t only: it is evaluated once, vmapped over the 2n + 1 times RK4 needs
+    # (the steps and their midpoints), outside the sequential scan. Inside the scan it was
+    # traced five times per step (four stages and the sampling), which made the loss of
+    # ``refine`` compile about 3x slower and run slower.
+    value, rate, accel = jax.vmap(jet)(jnp.arange(2 * n + 1) * (0.5 * dt))
 
-    def assemble(x, t):
-        value, rate, accel = jet(t)
-        return (jnp.insert(value, slave, x[0]), jnp.insert(rate, slave, x[1]),
-                jnp.insert(accel, slave, 0.0 * x[0]))
+    def assemble(x, j):
+        v, r, a = j
+        return (jnp.insert(v, slave, x[0]), jnp.insert(r, slave, x[1]), jnp.insert(a, slave, 0.0 * x[0]))
 
-    def rhs(x, t):
-        q, qd, qdd = assemble(x, t)
+    def rhs(x, j):
+        q, qd, qdd = assemble(x, j)
         return jnp.stack([x[1], _slave_acceleration(p, slave, q, qd, qdd)])
 
-    def step(x, t):
-        k1 = rhs(x, t)
-        k2 = rhs(x + 0.5 * dt * k1, t + 0.5 * dt)
-        k3 = rhs(x + 0.5 * dt * k2, t + 0.5 * dt)
-        k4 = rhs(x + dt * k3, t + dt)
+    def step(x, js):
+        j0, jm, j1 = js  # the jet at t, t + dt/2 and t + dt
+        k1 = rhs(x, j0)
+        k2 = rhs(x + 0.5 * dt * k1, jm)
+        k3 = rhs(x + 0.5 * dt * k2, jm)
+        k4 = rhs(x + dt * k3, j1)
         return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), x
 
+    at_steps = (value[::2], rate[::2], accel[::2])  # f64[n + 1, 2] each
+    mids = (value[1::2], rate[1::2], accel[1::2])  # f64[n, 2]
+    begin = jax.tree_util.tree_map(lambda a: a[:-1], at_steps)
+    end = jax.tree_util.tree_map(lambda a: a[1:], at_steps)
     # checkpoint: reverse mode through the scan stores only the carry per step.
     xN, xs = jax.lax.scan(jax.checkpoint(step), jnp.stack([jnp.asarray(x0, float), jnp.asarray(xd0, float)]),
-                          ts[:-1])
+                          (begin, mids, end))
     xs = jnp.concatenate([xs, xN[None]])
 
-    def sample(x, t):
-        q, qd, qdd = assemble(x, t)
+    def sample(x, j):
+        q, qd, qdd = assemble(x, j)
         return q, qd, qdd.at[slave].set(_slave_acceleration(p, slave, q, qd, qdd))
 
-    q, qd, qdd = jax.vmap(sample)(xs, ts)
+    q, qd, qdd = jax.vmap(sample)(xs, at_steps)
     return _plan_from_samples(p, ts, q, qd, qdd)
 
 

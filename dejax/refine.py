@@ -439,3 +439,66 @@ def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
     history = {"loss": r.loss_history[0, :n], "violation": r.violation_history[0, :n]}
     return planning.TaskResult(pl, rep, Correction(r.theta[0], CORRECTION_SCALE), int(r.iterations[0]),
                                r.wall_time_s, "band", spec.band, cl, emax, erms, u_ok, history)
+
+
+def succeeded(r: planning.TaskResult, track_tol: float = RefineConfig().track_tol) -> bool:
+    """A planned, tracked task's verdict: u in U at every sample, the saturated closed loop within
+    ``track_tol`` [m, rad] of the plan with its input in U, and, for an input-space plan, its goal
+    (``crossing.goal_met``: at q_end at rest, or α near the sine)."""
+    ok = bool(r.report.feasible) and r.tracking_max < track_tol and bool(r.closed_loop_u_ok)
+    if ok and r.parametrization == "input":
+        from . import crossing
+
+        ok = crossing.goal_met(r.path)[0]
+    return ok
+
+
+def crosses_straight_pose(profile: str, a: float, b: float, center: float = 0.0) -> bool:
+    """Whether a task's α range [rad] holds the straight pose α = 0 strictly inside: a quintic from
+    a to b of opposite signs, or a sine ``center ± |a|`` about it."""
+    lo, hi = (min(a, b), max(a, b)) if profile == "quintic" else (center - abs(a), center + abs(a))
+    return lo < 0.0 < hi
+
+
+def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+              b: float, duration: float, center: float = 0.0, cfg: RefineConfig | None = None,
+              input_cfg=None, quiet: bool = True) -> planning.TaskResult:
+    """Gradient planning with the parametrization picked per task (``dejax plan``'s default,
+    ``--parametrization auto``).
+
+    A task whose α range holds the straight pose (``crosses_straight_pose``) is planned in input
+    space (``crossing.input_task``): there every task-space chart's zero dynamics are unstable for
+    every u in U, and no band or paper plan crosses it inside U (README, "Crossing the middle").
+    Any other task is refined in the band parametrization (``refine_task``); if that plan does not
+    ``succeeded``, the task is planned in input space as well, and that result is returned if it
+    succeeds, else the band one. ``wall_time_s`` then counts both.
+
+    Args:
+        p, ws_q, ws_u, ws_stable, profile, a, b, duration, center: as ``refine_task`` (rad, Hz, s).
+        cfg: band refinement settings (default ``config_for`` the task).
+        input_cfg: input-space settings (default ``crossing.default_config`` for the task).
+        quiet: no progress bars.
+
+    Returns:
+        A ``planning.TaskResult`` whose ``parametrization`` says which planner made it (``"band"``
+        or ``"input"``).
+    """
+    from . import crossing
+
+    sine = profile == "sine"
+    cfg = cfg if cfg is not None else config_for([(profile, duration, b if sine else 0.0)])
+    input_cfg = input_cfg if input_cfg is not None else crossing.default_config(profile, a if sine else 0.0,
+                                                                                 duration)
+
+    def in_input_space():
+        return crossing.input_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, input_cfg,
+                                   quiet=quiet)
+
+    if crosses_straight_pose(profile, a, b, center):
+        return in_input_space()
+    band = refine_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, cfg, quiet=quiet)
+    if succeeded(band, cfg.track_tol):
+        return band
+    other = in_input_space()
+    chosen = other if succeeded(other, cfg.track_tol) else band
+    return chosen._replace(wall_time_s=band.wall_time_s + other.wall_time_s)

@@ -1,11 +1,16 @@
 """Benchmark: gradient refinement against the paper's random retry, and batched against sequential.
 
-A seeded suite of tasks over the whole workspace (band parametrization for
-both methods): quintic moves between random stable equilibria within each
-side and across the unstable middle, durations 0.5–3 s, and sinusoids of
-several amplitudes, centres and frequencies. Success: planned u in U at every
-sample (dt = 1e-4 s) and closed-loop max task-space error < 1e-4 (m, rad).
-Times are warm (each step count is compiled once before timing).
+A seeded suite of tasks over the whole workspace: quintic moves between
+random stable equilibria within each side and across the unstable middle,
+durations 0.5–3 s, and sinusoids of several amplitudes, centres and
+frequencies. The random retry plans in the band parametrization; the gradient
+method is ``refine.auto_task`` (``dejax plan``'s default): band refinement, and
+the input-space planner (``dejax.crossing``) for a task across the straight
+pose or one the band refinement does not solve. Success: planned u in U at
+every sample (dt = 1e-4 s), closed-loop max task-space error < 1e-4 (m, rad)
+and, for an input-space plan, its goal (at q_end at rest; α within
+min(0.25°, 5 % of the amplitude) of a sine). Band times are warm (each step
+count is compiled once before timing); input-space times include compiling.
 
     python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine] [--phase all|suite|batch]
 """
@@ -23,7 +28,7 @@ import numpy as np
 
 import dejax
 from _bench import median_time
-from dejax import io, planning, refine, workspace
+from dejax import crossing, io, planning, refine, workspace
 
 TRACK_TOL = 1e-4
 RETRY_MAX_ITER = 50  # the CLI default of --method random
@@ -72,10 +77,14 @@ def gradient_config(t, cfg):
     return cfg._replace(basis=refine.basis_for(prof, T, b if prof == "sine" else 0.0))
 
 
-def run_gradient(p, spec, cfg):
-    r = refine.refine_batch(p, refine.stack([spec]), cfg)
-    pl, rep, cl, emax, _, u_ok = refine.verify(p, spec, r.theta[0])
-    return bool(rep.feasible) and emax < TRACK_TOL, int(r.iterations[0]), r.wall_time_s, rep, r
+def run_gradient(p, ws, t, cfg):
+    """``refine.auto_task`` (``dejax plan``'s default): band refinement, or the input-space planner for a
+    task across the straight pose or one the band refinement does not solve."""
+    _, prof, a, b, T, c = t
+    r = refine.auto_task(p, ws["q"], ws["u"], ws["stable"], prof, np.radians(a),
+                         np.radians(b) if prof == "quintic" else b, T, np.radians(c), cfg)
+    note = crossing.goal_met(r.path)[1] if r.parametrization == "input" else ""
+    return refine.succeeded(r, TRACK_TOL), int(r.iterations), r.wall_time_s, r.report, r, note
 
 
 def figure(rows, classes, path):
@@ -226,19 +235,20 @@ def main():
         for i in group:
             t, spec = tasks[i], specs[i]
             rr = run_random(p, spec, t[4])
-            gg = run_gradient(p, spec, c)  # every task of the group has the group's basis
+            gg = run_gradient(p, ws, t, c)  # every task of the group has the group's basis
             rows[i] = {"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
                        "basis": c.basis,
                        "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
                        "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
                        "gradient_ok": gg[0], "gradient_iter": gg[1], "gradient_s": gg[2],
                        "gradient_margin_N": float(gg[3].margin), "gradient_worst_t": float(gg[3].worst_time),
+                       "gradient_parametrization": gg[4].parametrization, "gradient_goal": gg[5],
                        "diverged": bool(rr[3].diverged) or bool(gg[3].diverged),
-                       "gradient_loss": [x for x in gg[4].loss_history[0] if np.isfinite(x)]}
+                       "gradient_loss": [float(x) for x in gg[4].history["loss"] if np.isfinite(x)]}
             r = rows[i]
             print(f"{r['class']:14s} {r['task']:38s} K={c.basis:2d} random {r['random_ok']!s:5s} "
                   f"{r['random_iter']:3d} {r['random_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} "
-                  f"{r['gradient_iter']:3d} {r['gradient_s']:7.2f}s", flush=True)
+                  f"{r['gradient_iter']:3d} {r['gradient_s']:7.2f}s ({r['gradient_parametrization']})", flush=True)
         refine._STEP_CACHE.clear()
         jax.clear_caches()
 
@@ -246,15 +256,18 @@ def main():
     classes = sorted({r["class"] for r in rows})
     unsolvable = [r for r in rows if not r["random_ok"] and not r["gradient_ok"]]
     solvable = [r for r in rows if r["random_ok"] or r["gradient_ok"]]
-    lines = [f"dejax bench_refine: {len(rows)} tasks, band parametrization; success = u in U and closed-loop "
-             f"max error < {TRACK_TOL:g}; random retry max_iter={RETRY_MAX_ITER}, gradient max_iter={cfg.max_iter} "
-             f"(Adam {cfg.adam_iter} steps, lr {cfg.learning_rate}, then Levenberg-Marquardt)",
-             f"{'class':14s} {'n':>3s} {'random ok':>9s} {'gradient ok':>11s} {'med s rnd':>9s} {'med s grad':>10s} "
-             f"{'med it rnd':>10s} {'med it grad':>11s}"]
+    lines = [f"dejax bench_refine: {len(rows)} tasks; success = u in U, closed-loop max error < {TRACK_TOL:g} "
+             f"(and an input-space plan's goal); random retry (band) max_iter={RETRY_MAX_ITER}; gradient = "
+             f"refine.auto_task: band refinement max_iter={cfg.max_iter} (Adam {cfg.adam_iter} steps, lr "
+             f"{cfg.learning_rate}, then Levenberg-Marquardt), input space (crossing.default_config) across the "
+             f"straight pose or where the band fails",
+             f"{'class':14s} {'n':>3s} {'random ok':>9s} {'gradient ok':>11s} {'(in input)':>10s} {'med s rnd':>9s} "
+             f"{'med s grad':>10s} {'med it rnd':>10s} {'med it grad':>11s}"]
     for c in classes + ["all"]:
         rs_ = [r for r in rows if c in ("all", r["class"])]
         lines.append(f"{c:14s} {len(rs_):3d} {sum(r['random_ok'] for r in rs_):9d} "
                      f"{sum(r['gradient_ok'] for r in rs_):11d} "
+                     f"{sum(r['gradient_ok'] and r['gradient_parametrization'] == 'input' for r in rs_):10d} "
                      f"{np.median([r['random_s'] for r in rs_]):9.3f} {np.median([r['gradient_s'] for r in rs_]):10.3f} "
                      f"{np.median([r['random_iter'] for r in rs_]):10.1f} {np.median([r['gradient_iter'] for r in rs_]):11.1f}")
     both = [r for r in rows if r["random_ok"] and r["gradient_ok"]]
@@ -269,7 +282,9 @@ def main():
     for r in unsolvable:
         lines.append(f"  {r['class']:14s} {r['task']:38s} best margin random {r['random_margin_N']:.3g} N at "
                      f"t={r['random_worst_t']:.3f} s, gradient {r['gradient_margin_N']:.3g} N at "
-                     f"t={r['gradient_worst_t']:.3f} s, zero dynamics diverged: {r['diverged']}")
+                     f"t={r['gradient_worst_t']:.3f} s ({r['gradient_parametrization']}"
+                     f"{'; ' + r['gradient_goal'] if r['gradient_goal'] else ''}), zero dynamics diverged: "
+                     f"{r['diverged']}")
     text = "\n".join(lines)
     print(text)
     pathlib.Path(str(out) + ".txt").write_text(text + "\n")

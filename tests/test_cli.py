@@ -123,14 +123,14 @@ def test_plan_bad_input(tmp_path, small_workspace, extra, message):
     assert "Traceback" not in r.stderr and not out.exists() and not io.partial_path(out).exists()
 
 
-def test_plan_input_parametrization_end_to_end(tmp_path, small_workspace):
-    # A sine (the path with the most set-up: the band's start and tangent), two Adam steps only:
-    # this checks the file, the figures and the read-back, not convergence (tests/test_crossing.py
-    # does, on both kinds of task).
-    profile, report_key = ["--sine", "5", "1", "--center", "-15", "--duration", "0.5"], "alpha_track_error_deg"
+def test_plan_across_the_straight_pose_goes_to_input_space_end_to_end(tmp_path, small_workspace):
+    # The default parametrization (auto) on a sine about 2° ± 5°, across the straight pose: it is
+    # planned in input space (the path with the most set-up: the band's start and tangent). Two
+    # Adam steps only: this checks the routing, the file, the figures and the read-back, not
+    # convergence (tests/test_crossing.py does, on both kinds of task).
+    profile, report_key = ["--sine", "5", "1", "--center", "2", "--duration", "0.5"], "alpha_track_error_deg"
     out = tmp_path / "cross.h5"
-    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), *profile, "--parametrization", "input",
-            "--max-iter", "2", "--quiet")
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), *profile, "--max-iter", "2", "--quiet")
     assert r.returncode == 0, r.stderr
     import h5py
     with h5py.File(out, "r") as f:

@@ -204,16 +204,15 @@ _H = np.array([
     [6, -15, 10, 0, 0, 0], [-3, 7, -4, 0, 0, 0], [0.5, -1, 0.5, 0, 0, 0]], float)
 
 
+_H_DERIV = [np.stack([np.polyder(c, d) if d else c for c in _H]) for d in range(3)]  # d-th derivatives
+
+
 def _hermite5(t, t0, h, y0, y1):
     """Value, rate and acceleration at t of the quintic Hermite interpolant of (y, ẏ, ÿ) samples y0, y1."""
     s = (t - t0) / h
-    w = [1.0, h, h**2, 1.0, h, h**2]
-    ys = [y0[0], y0[1], y0[2], y1[0], y1[1], y1[2]]
-    out = []
-    for d in range(3):
-        basis = [np.polyval(np.polyder(c, d) if d else c, s) / h**d for c in _H]
-        out.append(sum(b * wk * yk for b, wk, yk in zip(basis, w, ys)))
-    return out
+    ys = np.stack([y0[0], h * y0[1], h**2 * y0[2], y1[0], h * y1[1], h**2 * y1[2]])  # f64[6, ...]
+    return [np.tensordot(np.polyval(hd.T, s), ys, 1) / h**d
+            for d, hd in enumerate(_H_DERIV)]
 
 
 def test_closed_loop_on_a_plan_matches_solve_ivp(params, ws):
@@ -232,7 +231,7 @@ def test_closed_loop_on_a_plan_matches_solve_ivp(params, ws):
     def ref_at(t):
         k = min(int(t / DT), n - 1)
         v = _hermite5(t, k * DT, DT, (za[k], zd[k], zdd[k]), (za[k + 1], zd[k + 1], zdd[k + 1]))
-        return control.Reference(*(jnp.asarray(x) for x in v))
+        return control.Reference(*v)  # numpy: the jitted law takes it without a conversion per call
 
     law = jax.jit(lambda x, r: simulate.plant_rhs(params, x, control.pfl_input(params, control.Gains(), x[:3],
                                                                                 x[3:], r, True)))

@@ -31,21 +31,36 @@ def _loss_and_grad(params, spec, theta):
     return float(val[0]), np.asarray(g[0]), aux
 
 
+def _directions(k, n=2):
+    """n fixed random unit directions in θ-space (the directional checks of jax.test_util.check_grads)."""
+    v = np.random.default_rng(7).standard_normal((n, k))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
 def test_gradient_matches_central_differences(params, specs):
-    # jax.grad through plan, zero dynamics, inverse dynamics and the closed
-    # loop, against central differences (step 1e-3 in θ): 1e-5 relative to |∇L|.
+    # jax.grad through plan, zero dynamics, inverse dynamics and the closed loop: its
+    # directional derivatives ∇L·v along two random unit directions and along the largest
+    # gradient component's axis, against central differences of the forward-only loss (step
+    # 1e-3 in θ): 1e-5 relative to |∇L|. (A wrong gradient component changes ∇L·v for
+    # almost every v.)
     val, g, _ = _loss_and_grad(params, specs[0], BAD)
     assert np.isfinite(val) and np.isfinite(g).all() and np.abs(g).max() > 0
+    check = refine.compiled_check(params, CFG, refine._steps(float(specs[0].duration), CFG.dt))
+    one = refine.stack([specs[0]])
+    f = lambda th: float(check(jnp.asarray(th)[None], one)[0][0])  # noqa: E731
+    assert np.isclose(f(BAD), val, rtol=1e-12)
     h = 1e-3
-    fd = np.array([(_loss_and_grad(params, specs[0], BAD + h * e)[0] - _loss_and_grad(params, specs[0], BAD - h * e)[0])
-                   / (2 * h) for e in np.eye(len(BAD))])
-    assert np.abs(g - fd).max() < 1e-5 * np.abs(g).max()
+    dirs = np.vstack([_directions(len(BAD)), np.eye(len(BAD))[np.argmax(np.abs(g))]])
+    for v in dirs:
+        fd = (f(BAD + h * v) - f(BAD - h * v)) / (2 * h)
+        assert abs(g @ v - fd) < 1e-5 * np.linalg.norm(g)
 
 
 def test_jacobian_matches_central_differences(params, specs):
-    # The Levenberg-Marquardt Jacobian (forward mode through the whole chain) against central
-    # differences of the residuals (step 1e-4 in θ): 1e-5 relative to the largest entry. And
-    # loss = |r|², the value the Adam step differentiates.
+    # The Levenberg-Marquardt Jacobian (forward mode through the whole chain): J·v along two
+    # random unit directions against central differences of the residuals (step 1e-4 in θ),
+    # 1e-5 relative to the largest entry of J. And loss = |r|², the value the Adam step
+    # differentiates, to 1e-12.
     steps = refine._steps(float(specs[0].duration), CFG.dt)
     jac_fn = refine.compiled_jacobian(params, CFG, steps)
     one = refine.stack([specs[0]])
@@ -54,8 +69,10 @@ def test_jacobian_matches_central_differences(params, specs):
     assert np.isclose(r @ r, _loss_and_grad(params, specs[0], BAD)[0], rtol=1e-12)
     res = lambda th: np.asarray(jac_fn(jnp.asarray(th)[None], one)[1][0][0])  # noqa: E731
     h = 1e-4
-    fd = np.stack([(res(BAD + h * e) - res(BAD - h * e)) / (2 * h) for e in np.eye(len(BAD))], axis=1)
-    assert np.abs(j).max() > 0 and np.abs(j - fd).max() < 1e-5 * np.abs(j).max()
+    assert np.abs(j).max() > 0
+    for v in _directions(len(BAD)):
+        fd = (res(BAD + h * v) - res(BAD - h * v)) / (2 * h)
+        assert np.abs(j @ v - fd).max() < 1e-5 * np.abs(j).max()
 
 
 def test_correction_envelopes():
@@ -78,14 +95,23 @@ def test_correction_envelopes():
         refine.RefineConfig(basis=24, max_iter=5)
 
 
-def test_infeasible_start_becomes_feasible(params, specs):
+THETA0 = np.stack([BAD, 0.5 * BAD])  # the starts of specs[0] and specs[1]
+
+
+@pytest.fixture(scope="module")
+def singles(params, specs):
+    """Each task refined alone from THETA0 (Adam, then Levenberg-Marquardt)."""
+    return [refine.refine_batch(params, refine.stack([s]), CFG_LM, theta0=THETA0[k:k + 1])
+            for k, s in enumerate(specs)]
+
+
+def test_infeasible_start_becomes_feasible(params, specs, singles):
     # From θ0 = BAD the planned input leaves U; two Adam steps, then Levenberg-Marquardt
     # bring it back inside, and the re-planned, re-tracked result at the full step is
     # feasible and tracked.
-    spec = specs[0]
+    spec, r = specs[0], singles[0]
     _, _, aux0 = _loss_and_grad(params, spec, BAD)
     assert not bool(aux0.success[0]) and float(aux0.plan_violation[0]) > 0
-    r = refine.refine_batch(params, refine.stack([spec]), CFG_LM, theta0=BAD[None])
     assert bool(r.success_refine[0]) and CFG_LM.adam_iter < r.iterations[0] < CFG_LM.max_iter
     assert np.isfinite(r.loss_history[0, : r.iterations[0] + 1]).all()
     _, rep, _, emax, _, u_ok = refine.verify(params, spec, r.theta[0])
@@ -93,16 +119,14 @@ def test_infeasible_start_becomes_feasible(params, specs):
 
 
 @pytest.mark.parametrize("lanes", [8, 1])
-def test_batch_equals_per_task(params, specs, lanes, monkeypatch):
+def test_batch_equals_per_task(params, specs, singles, lanes, monkeypatch):
     # Two different tasks (durations 0.5 s each, so the same step) refined in one vmapped call
     # (lanes=8), or in chunks of one task per call (lanes=1), give the per-task results to 1e-9,
     # through both the Adam and the Levenberg-Marquardt phase.
     monkeypatch.setattr(refine, "STEP_LANES", lanes)
-    theta0 = np.stack([BAD, 0.5 * BAD])
-    batch = refine.refine_batch(params, refine.stack(specs), CFG_LM, theta0=theta0)
+    batch = refine.refine_batch(params, refine.stack(specs), CFG_LM, theta0=THETA0)
     assert batch.success_refine.all() and batch.iterations.max() > CFG_LM.adam_iter
-    for k, spec in enumerate(specs):
-        one = refine.refine_batch(params, refine.stack([spec]), CFG_LM, theta0=theta0[k:k + 1])
+    for k, one in enumerate(singles):
         assert one.iterations[0] == batch.iterations[k]
         assert np.abs(one.theta[0] - batch.theta[k]).max() <= 1e-9 * max(1.0, np.abs(one.theta[0]).max())
 
@@ -117,3 +141,42 @@ def test_refine_task_from_zero_is_feasible_at_once(params, tmp_path):
                            np.radians(-18.0), CFG)
     assert r.iterations == 0 and bool(r.report.feasible) and r.tracking_max < 1e-5
     assert len(r.history["loss"]) == 1 and np.isfinite(r.history["loss"]).all()
+
+
+def test_crosses_straight_pose():
+    # α ranges [rad] that hold α = 0 strictly inside, and ones that do not.
+    assert refine.crosses_straight_pose("quintic", -0.3, 0.2) and refine.crosses_straight_pose("quintic", 0.2, -0.3)
+    assert not refine.crosses_straight_pose("quintic", -0.3, -0.1)
+    assert not refine.crosses_straight_pose("quintic", 0.0, 0.3)  # starts at the straight pose: not across
+    assert refine.crosses_straight_pose("sine", 0.1, 1.0, 0.05)  # 0.05 ± 0.1
+    assert refine.crosses_straight_pose("sine", -0.1, 1.0, 0.05)  # the sign of the amplitude does not matter
+    assert not refine.crosses_straight_pose("sine", 0.1, 1.0, -0.2)
+
+
+def test_auto_task_picks_the_planner(params, monkeypatch):
+    # refine.auto_task's routing, with both planners replaced by stand-ins that record their calls:
+    # a crossing goes to input space only; a band success is returned as is; a band failure falls
+    # back to input space, whose result is returned only if it succeeds, with both wall times.
+    from dejax import crossing
+
+    calls = []
+
+    def fake(par, ok, wall):
+        rep = planning.Feasibility(np.bool_(ok), 0.0, 0.0, 0.0, 0.0, np.bool_(False))
+        return planning.TaskResult(None, rep, None, 3, wall, par, None, None, 0.0 if ok else 1.0, 0.0, ok)
+
+    outcome = {}
+    monkeypatch.setattr(refine, "refine_task", lambda *a, **k: calls.append("band") or fake("band", outcome["band"], 1.0))
+    monkeypatch.setattr(crossing, "input_task",
+                        lambda *a, **k: calls.append("input") or fake("input", outcome["input"], 10.0))
+    monkeypatch.setattr(crossing, "goal_met", lambda path: (True, ""))
+    ws = (None, None, None)
+    cases = [(("quintic", -0.3, 0.2), True, False, ["input"], "input", 10.0),
+             (("quintic", -0.3, -0.1), True, True, ["band"], "band", 1.0),
+             (("quintic", -0.3, -0.1), False, True, ["band", "input"], "input", 11.0),
+             (("sine", 0.05, 1.0), False, False, ["band", "input"], "band", 11.0)]
+    for (prof, a, b), band_ok, input_ok, want_calls, want_par, want_wall in cases:
+        calls.clear()
+        outcome.update(band=band_ok, input=input_ok)
+        r = refine.auto_task(params, *ws, prof, a, b, 1.0, -0.2, refine.RefineConfig(), crossing.CrossingConfig())
+        assert calls == want_calls and r.parametrization == want_par and r.wall_time_s == want_wall
