@@ -113,9 +113,10 @@ def figure(rows, classes, path):
     a2.set_xscale("log")
     a2.set_yscale("log")
     a2.set_xlabel("random retry wall time [s]")
-    a2.set_ylabel("gradient refinement wall time [s]")
+    a2.set_ylabel("gradient (auto_task) wall time [s]")
     a2.legend(fontsize=8)
-    fig.suptitle("bench_refine: random hump retry against gradient refinement (band parametrization)")
+    fig.suptitle("bench_refine: random hump retry (band) against gradient planning (refine.auto_task: band "
+                 "refinement, input space across the middle or where it fails)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
