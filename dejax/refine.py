@@ -265,12 +265,16 @@ def compiled_jacobian(p: Params, cfg: RefineConfig, steps: int):
     return _compiled(p, cfg, steps)[3]
 
 
-STEP_LANES = 8
-"""Most tasks per vmapped gradient step. On the XLA CPU backend (measured before band plans
-used exact derivative series, when steps were about 4× slower) a 1-lane step of a 0.5 s task
-took 0.93 s and an 8-lane one 4.6 s (1.6x per task), but a 100-lane step stalled twice (the
-process sat idle in a futex wait for minutes) and a 32-lane one did not finish in 3 min; chunks
-of 8 keep most of the gain."""
+STEP_LANES = 32
+"""Most tasks per vmapped Adam step. Measured on the 2-core CPU (0.5 s side quintics, 2000 steps,
+medians of 3): 258 ms a task with 1 lane, 77 with 8, 50 with 16, 42 with 32. (In an earlier
+session, with a slower plan, 32- and 100-lane steps had stalled on the XLA CPU backend; with the
+plan's jet outside the RK4 scan they run.)"""
+
+LM_LANES = 16
+"""Most tasks per vmapped Levenberg–Marquardt call (Jacobian and trial check). The forward-mode
+Jacobian gains less from lanes and then loses: 238 ms a task with 1 lane, 94 with 8, 88 with 16,
+130 with 32 (same measurement as ``STEP_LANES``)."""
 
 
 def _bucket(k: int, b: int) -> int:
@@ -282,17 +286,18 @@ def _take(tree, idx):
     return jax.tree_util.tree_map(lambda x: x[idx], tree)
 
 
-def _chunks(active: np.ndarray, b: int):
-    """The active task indices in calls of at most ``STEP_LANES``, each padded to a bucket:
+def _chunks(active: np.ndarray, b: int, lanes: int):
+    """The active task indices in calls of at most ``lanes``, each padded to a bucket:
     yields ``(tasks, padded indices)``."""
-    for part in np.array_split(active, -(-len(active) // STEP_LANES)):
+    for part in np.array_split(active, -(-len(active) // lanes)):
         k = len(part)
-        yield part, np.concatenate([part, np.full(_bucket(k, min(b, STEP_LANES)) - k, part[0])])
+        yield part, np.concatenate([part, np.full(_bucket(k, min(b, lanes)) - k, part[0])])
 
 
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
                  theta0: Array | None = None, quiet: bool = True) -> RefineResult:
-    """Refine a batch of tasks with vmapped, jitted steps (``STEP_LANES`` tasks per call).
+    """Refine a batch of tasks with vmapped, jitted steps (at most ``STEP_LANES`` tasks per Adam
+    call and ``LM_LANES`` per Levenberg–Marquardt call).
 
     ``cfg.adam_iter`` optimizer steps, then Levenberg–Marquardt trial steps up to
     ``cfg.max_iter`` in all, each task with its own damping; every task stops at its
@@ -331,7 +336,7 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
             break
         # The step evaluates the loss at θ_it and moves to θ_it+1 (a task that succeeds at θ_it
         # is not moved). Only the active tasks run.
-        for active, idx in _chunks(np.nonzero(~done)[0], b):
+        for active, idx in _chunks(np.nonzero(~done)[0], b, STEP_LANES):
             k = len(active)
             th, st, val, aux, _ = step(theta[idx], _take(state, idx), _take(specs, idx),
                                        jnp.zeros(len(idx), bool))
@@ -369,7 +374,7 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
             break
         need = np.array([k for k in live if k not in jac], int)
         if len(need):
-            for part, idx in _chunks(need, b):
+            for part, idx in _chunks(need, b, LM_LANES):
                 j, (r, _) = res_fn(jnp.asarray(theta[idx]), _take(specs, idx))
                 j, r = np.asarray(j), np.asarray(r)
                 for n, k in enumerate(part):
@@ -382,7 +387,7 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
         live = live[~stalled[live]]
         if not len(live):
             break
-        for part, idx in _chunks(live, b):
+        for part, idx in _chunks(live, b, LM_LANES):
             val, aux = check(jnp.asarray(trial[idx]), _take(specs, idx))
             val, n = np.asarray(val), len(part)
             succ, viol = np.asarray(aux.success)[:n], np.asarray(aux.plan_violation)[:n]

@@ -124,6 +124,7 @@ def test_batch_equals_per_task(params, specs, singles, lanes, monkeypatch):
     # (lanes=8), or in chunks of one task per call (lanes=1), give the per-task results to 1e-9,
     # through both the Adam and the Levenberg-Marquardt phase.
     monkeypatch.setattr(refine, "STEP_LANES", lanes)
+    monkeypatch.setattr(refine, "LM_LANES", lanes)
     batch = refine.refine_batch(params, refine.stack(specs), CFG_LM, theta0=THETA0)
     assert batch.success_refine.all() and batch.iterations.max() > CFG_LM.adam_iter
     for k, one in enumerate(singles):
