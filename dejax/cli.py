@@ -128,34 +128,25 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
                             f"{np.degrees(lo):.2f} .. {np.degrees(hi):.2f} deg")
     if parametrization == "auto" and method == "random":
         parametrization = "band"  # the retry has no input-space variant
+    if parametrization == "input" and method != "gradient":
+        raise UserError("--parametrization input tunes the inputs by gradient descent; use it with --method gradient")
+    if method == "gradient" and parametrization == "paper":
+        raise UserError("--method gradient refines the band parametrization; "
+                        "use --method random with --parametrization paper")
     with _user_errors():
-        if parametrization == "auto":
+        if method == "gradient":
             from . import crossing
 
             sine = profile == "sine"
             iters = {} if max_iter is None else {"max_iter": max_iter}
-            cfg = refine.config_for([(profile, duration, b if sine else 0.0)], **iters)
+            band_cfg = refine.config_for([(profile, duration, b if sine else 0.0)], **iters)
             input_cfg = crossing.default_config(profile, a if sine else 0.0, duration)._replace(**iters)
-            return refine.auto_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
-                                    cfg, input_cfg, quiet=quiet)
-        if parametrization == "input":
-            if method != "gradient":
-                raise UserError("--parametrization input tunes the inputs by gradient descent; "
-                                "use it with --method gradient")
-            from . import crossing
-
-            cfg = crossing.default_config(profile, a if profile == "sine" else 0.0, duration)
-            cfg = cfg if max_iter is None else cfg._replace(max_iter=max_iter)
-            return crossing.input_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration,
-                                       np.radians(center), cfg, quiet=quiet)
-        if method == "gradient":
-            if parametrization != "band":
-                raise UserError("--method gradient refines the band parametrization; "
-                                "use --method random with --parametrization paper")
-            cfg = refine.config_for([(profile, duration, b if profile == "sine" else 0.0)],
-                                    **({} if max_iter is None else {"max_iter": max_iter}))
-            return refine.refine_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration,
-                                      np.radians(center), cfg, quiet=quiet)
+            args = (p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center))
+            if parametrization == "auto":
+                return refine.auto_task(*args, band_cfg, input_cfg, quiet=quiet)
+            if parametrization == "input":
+                return crossing.input_task(*args, input_cfg, quiet=quiet)
+            return refine.refine_task(*args, band_cfg, quiet=quiet)
         return planning.run_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
                                  max_iter=50 if max_iter is None else max_iter, seed=seed,
                                  parametrization=parametrization)

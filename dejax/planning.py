@@ -348,9 +348,10 @@ def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration:
         n, dt = steps, duration / steps
     ts = jnp.arange(n + 1) * dt
     # The jet depends on t only: it is evaluated once, vmapped over the 2n + 1 times RK4 needs
-    # (the steps and their midpoints), outside the sequential scan. Inside the scan it was
-    # traced five times per step (four stages and the sampling), which made the loss of
-    # ``refine`` compile about 3x slower and run slower.
+    # (the steps and their midpoints), outside the sequential scan, where it was traced five
+    # times per step (four stages and the sampling). Measured on the 2-core CPU: the HLO of
+    # ``refine``'s forward loss fell from 1.72 to 1.44 MB (compile 10 % faster), and 96 such
+    # losses of 0.5 s quintics, one after the other, from 9.7 to 6.3 s.
     value, rate, accel = jax.vmap(jet)(jnp.arange(2 * n + 1) * (0.5 * dt))
 
     def assemble(x, j):
