@@ -468,7 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--max-iter", type=int, default=None,
                     help="iterations: random humps (default 50), gradient refinement steps: Adam, then "
                          "Levenberg-Marquardt (default 60) or, with "
-                         "--parametrization input, input-space steps: Adam, then Levenberg-Marquardt (default 300)")
+                         "--parametrization input, input-space steps: Adam, then Levenberg-Marquardt (default 300; "
+                         "400 for a sine); with auto, the same number for whichever planner runs")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
     pp.add_argument("--quiet", action="store_true")
