@@ -172,6 +172,20 @@ SUMMARY_HEADER = (f"{'case':44s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>1
                   f"{'u max [N]':>9s} {'v max [V]':>9s}")
 
 
+def _auto_reason(r, profile, a, b, center) -> str:
+    """Why ``--parametrization auto`` kept the planner it did (angles in degrees)."""
+    import numpy as np
+
+    from . import refine
+
+    if r.parametrization == "input":
+        ab = (np.radians(a), np.radians(b)) if profile == "quintic" else (np.radians(a), b)
+        crossed = refine.crosses_straight_pose(profile, *ab, np.radians(center))
+        return (" (the alpha range holds the straight pose)" if crossed
+                else " (the band refinement did not succeed)")
+    return "" if refine.succeeded(r) else " (the input-space planner did not succeed either)"
+
+
 def cmd_plan(args) -> int:
     from . import io, plots
 
@@ -212,6 +226,8 @@ def cmd_plan(args) -> int:
                                                                               + "_loss.png"),
                                   title=f"gradient refinement: {profile} {a} {b} over {args.duration} s")
     if not args.quiet:
+        if args.parametrization == "auto" and args.method == "gradient":
+            print(f"planner (auto): {r.parametrization}{_auto_reason(r, profile, a, b, center)}")
         print(SUMMARY_HEADER)
         print(_summary_row(f"{profile} {a:g} {b:g} T={args.duration:g}", r, p))
         if not bool(r.report.feasible):

@@ -192,3 +192,19 @@ def test_plan_bad_workspace(tmp_path, small_workspace):
     r = run("plan", "--workspace", str(small_workspace), "--out", str(tmp_path / "t.h5"), "--params", str(p),
             "--quintic", "-24", "-15", "--duration", "1")
     assert r.returncode == 2 and "other parameters" in r.stderr
+
+
+def test_auto_reason_says_why_a_planner_was_kept():
+    # The line 'dejax plan' prints under --parametrization auto (angles in degrees), on stand-in results.
+    from dejax import planning
+
+    def result(par, ok):
+        rep = planning.Feasibility(np.bool_(ok), 0.0, 0.0, 0.0, 0.0, np.bool_(False))
+        return planning.TaskResult(None, rep, None, 0, 0.0, par, None, None, 0.0 if ok else 1.0, 0.0, ok)
+
+    assert cli._auto_reason(result("input", True), "quintic", -20.0, 20.0, 0.0) == \
+        " (the alpha range holds the straight pose)"
+    assert cli._auto_reason(result("input", True), "sine", 2.0, 2.0, 16.0) == " (the band refinement did not succeed)"
+    assert cli._auto_reason(result("band", True), "quintic", -24.0, -15.0, 0.0) == ""
+    assert cli._auto_reason(result("band", False), "quintic", -24.0, -15.0, 0.0) == \
+        " (the input-space planner did not succeed either)"
