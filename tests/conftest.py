@@ -40,3 +40,13 @@ def random_q(rng, n):
     qy = rng.uniform(0.034, 0.041, n)
     al = rng.uniform(-0.45, 0.45, n)
     return np.stack([qx, qy, al], axis=-1)
+
+
+def stand_in_result(parametrization, ok, wall_time_s=0.0, iterations=0):
+    """A ``planning.TaskResult`` with no plan behind it, for routing tests: feasible, tracked (error 0)
+    and with the closed-loop input in U if ``ok``, else infeasible with a tracking error of 1."""
+    from dejax import planning
+
+    rep = planning.Feasibility(np.bool_(ok), 0.0, 0.0, 0.0, 0.0, np.bool_(False))
+    return planning.TaskResult(None, rep, None, iterations, wall_time_s, parametrization, None, None,
+                               0.0 if ok else 1.0, 0.0, ok)

@@ -196,11 +196,7 @@ def test_plan_bad_workspace(tmp_path, small_workspace):
 
 def test_auto_reason_says_why_a_planner_was_kept():
     # The line 'dejax plan' prints under --parametrization auto (angles in degrees), on stand-in results.
-    from dejax import planning
-
-    def result(par, ok):
-        rep = planning.Feasibility(np.bool_(ok), 0.0, 0.0, 0.0, 0.0, np.bool_(False))
-        return planning.TaskResult(None, rep, None, 0, 0.0, par, None, None, 0.0 if ok else 1.0, 0.0, ok)
+    from conftest import stand_in_result as result
 
     assert cli._auto_reason(result("input", True), "quintic", -20.0, 20.0, 0.0) == \
         " (the alpha range holds the straight pose)"

@@ -162,9 +162,7 @@ def test_auto_task_picks_the_planner(params, monkeypatch):
 
     calls = []
 
-    def fake(par, ok, wall):
-        rep = planning.Feasibility(np.bool_(ok), 0.0, 0.0, 0.0, 0.0, np.bool_(False))
-        return planning.TaskResult(None, rep, None, 3, wall, par, None, None, 0.0 if ok else 1.0, 0.0, ok)
+    from conftest import stand_in_result as fake
 
     outcome = {}
     monkeypatch.setattr(refine, "refine_task", lambda *a, **k: calls.append("band") or fake("band", outcome["band"], 1.0))
