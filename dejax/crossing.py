@@ -26,7 +26,8 @@ Two kinds of task (``Task.kind``):
   squared scaled state error to ``(q_end, 0)`` over the last ``settle · T``,
   plus a penalty on α overshooting α_end (so that α stays inside the
   workspace), plus an optional penalty on α moving backwards
-  (``w_monotone``).
+  (``w_monotone``), plus an optional terminal term, the final-state error in
+  units of the arrival tolerance (``w_end``).
 * ``TRACK_SINE`` (Fig. 5): follow α(t) = center + amp·sin(2π·freq·t) from a
   moving start; the loss is the mean squared ``(α − α_ref) / 0.1°``.
 
@@ -74,6 +75,9 @@ class CrossingConfig(NamedTuple):
         w_overshoot: weight of the α-overshoot penalty (scale 0.1°).
         w_monotone: weight of the backwards-α penalty (scale 0.01 rad/s); 0 = off.
         w_reg: weight of ``|θ|²``.
+        w_end: weight of the terminal residual ``end_error / end_tolerance`` (rest to rest); 0 = off.
+        end_restarts: ``input_task`` restarts a rest-to-rest task that failed from the first guess
+            once per value here, with ``w_end`` set to it (``restarts``).
         end_tol_q, end_tol_v: success: final |q − q_end| ≤ end_tol_q [m, m, rad] and
             |q̇| ≤ end_tol_v [m/s, m/s, rad/s], elementwise.
         overshoot_tol_deg: success: α overshoots α_end by at most this [deg].
@@ -93,6 +97,8 @@ class CrossingConfig(NamedTuple):
     w_overshoot: float = 1.0
     w_monotone: float = 0.0
     w_reg: float = 1e-4
+    w_end: float = 0.0
+    end_restarts: tuple = (0.1,)
     end_tol_q: tuple = (1e-5, 1e-5, 1e-4)
     end_tol_v: tuple = (1e-4, 1e-4, 1e-3)
     overshoot_tol_deg: float = 0.1
@@ -345,9 +351,11 @@ def residuals(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: i
     mono_r = rest * jax.nn.relu(-sgn * r.qd[:, 2]) / (0.01 * jnp.sqrt(n))
     track = (1.0 - rest) * (r.q[:, 2] - alpha_reference(task, r.t))
     track_r = track / (TRACK_SCALE * jnp.sqrt(n))
-    res = jnp.concatenate([settle_r.ravel(), jnp.sqrt(cfg.w_overshoot) * over_r,
-                           jnp.sqrt(cfg.w_monotone) * mono_r, track_r, jnp.sqrt(cfg.w_reg) * theta.ravel()])
     end = end_error(task, r.q[-1], r.qd[-1])
+    end_r = rest * end / end_tolerance(cfg)
+    res = jnp.concatenate([settle_r.ravel(), jnp.sqrt(cfg.w_overshoot) * over_r,
+                           jnp.sqrt(cfg.w_monotone) * mono_r, track_r, jnp.sqrt(cfg.w_end) * end_r,
+                           jnp.sqrt(cfg.w_reg) * theta.ravel()])
     back = backwards_deg(r.q[:, 2], sgn)
     arrived_ok = (jnp.all(jnp.abs(end) <= end_tolerance(cfg)) & (jnp.max(over) <= jnp.radians(cfg.overshoot_tol_deg))
                   & (back <= cfg.backwards_tol_deg))
@@ -498,6 +506,22 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
                           time.perf_counter() - t0)
 
 
+def restarts(task: Task, cfg: CrossingConfig) -> list[CrossingConfig]:
+    """The configs ``input_task`` tries in turn: ``cfg``, then, rest to rest, ``cfg`` with ``w_end``
+    from each of ``cfg.end_restarts``.
+
+    The landscape is rough: the settle window's mean error and the final state pull Adam along
+    different paths. Measured on the default workspace (bench_refine's cross quintics, 300
+    steps each): without a terminal term the 2 s move −17.9° → 21.8° arrives and the 3 s move
+    −14.2° → 11.6° stalls 3.6× off its α tolerance; with ``w_end = 0.1`` the 3 s move arrives
+    (170 steps) and the 2 s one stalls; with 0.03, 1 or 10 neither arrives. Both arrive
+    with the restart.
+    """
+    if int(task.kind) != REST_TO_REST:
+        return [cfg]
+    return [cfg] + [cfg._replace(w_end=float(w), end_restarts=()) for w in cfg.end_restarts]
+
+
 def plan(p: Params, task: Task, theta: Array, cfg: CrossingConfig = CrossingConfig(),
          dt: float = simulate.DEFAULT_DT) -> planning.Plan:
     """The plan of an input profile: the rollout at step dt, with q̈ from eq. (1) and u by inverse dynamics."""
@@ -545,12 +569,14 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
             α = a and α = b [rad]; ``"sine"``: follow α = center + a·sin(2π·b·t) (a [rad],
             b [Hz], center [rad]) from the band parametrization's start (``sine_task``).
         duration: T [s].
-        cfg: settings.
+        cfg: settings; a rest-to-rest task that fails with them is restarted (``restarts``).
         dt: step of the final plan and closed loop [s].
         quiet: no progress bar.
 
     Returns:
-        A ``planning.TaskResult`` with ``parametrization = "input"``; ``path`` is an ``InputPath``.
+        A ``planning.TaskResult`` with ``parametrization = "input"``; ``path`` is an ``InputPath``
+        whose config is the one that succeeded (else ``cfg``), ``history`` that run's, and
+        ``iterations`` and ``wall_time_s`` the totals over the runs.
 
     Raises:
         planning.PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
@@ -562,12 +588,19 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
         task = sine_task(p, ws_q, ws_u, ws_stable, a, b, center, duration)
     else:
         raise planning.PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
-    res = optimise(p, task, cfg, quiet=quiet)
+    tried, iterations, wall = restarts(task, cfg), 0, 0.0
+    for n, c in enumerate(tried):
+        r = optimise(p, task, c, quiet=quiet)
+        iterations, wall = iterations + r.iterations, wall + r.wall_time_s
+        if n == 0 or r.success:
+            res, cfg = r, c
+        if r.success:
+            break
     pl = plan(p, task, res.theta, cfg, dt)
     rep = planning.feasibility(p, pl)
     cl, emax, erms, u_ok = planning.track(p, pl, dt)
     end = np.asarray(end_error(task, pl.q[-1], pl.qd[-1]))
     track_deg = (float(np.degrees(np.abs(np.asarray(pl.q[:, 2] - alpha_reference(task, pl.t))).max()))
                  if profile == "sine" else float("nan"))
-    return planning.TaskResult(pl, rep, planning.NO_HUMP, res.iterations, res.wall_time_s, "input",
+    return planning.TaskResult(pl, rep, planning.NO_HUMP, iterations, wall, "input",
                                InputPath(res.theta, task, cfg, end, track_deg), cl, emax, erms, u_ok, res.history)

@@ -164,9 +164,56 @@ def test_residuals_are_the_loss_and_the_sine_term(params, fig4):
     ref = float(sine.q_start[2]) + 0.1 * np.sin(np.pi * t)
     want = (np.asarray(ro.q[:, 2]) - ref) / np.radians(0.1) / np.sqrt(len(t))
     reg = np.sqrt(cfg.w_reg) * np.asarray(theta).ravel()
-    assert np.allclose(np.asarray(rs), np.concatenate([np.zeros(len(rs) - len(want) - reg.size), want, reg]),
-                       rtol=1e-12, atol=1e-12)
+    end = np.zeros(6)  # the terminal term (w_end = 0, and none on a sine)
+    assert np.allclose(np.asarray(rs), np.concatenate([np.zeros(len(rs) - len(want) - 6 - reg.size), want, end,
+                                                       reg]), rtol=1e-12, atol=1e-12)
     assert abs(float(aux_s.track_deg) - np.degrees(np.abs(np.asarray(ro.q[:, 2]) - ref).max())) < 1e-9
+
+
+def test_terminal_term_is_the_scaled_final_state_error(params, fig4):
+    # With w_end > 0 the loss gains exactly w_end·|end_error / end_tolerance|², the final state taken
+    # from a rollout here (to 1e-10 relative); a sine gets no terminal term.
+    task, theta = fig4
+    theta = theta.at[0].add(0.2)  # misses q_end (as in the Levenberg–Marquardt test)
+    cfg = crossing.CrossingConfig()
+    steps = 800
+    base = float(crossing.loss(params, task, theta, cfg, steps)[0])
+    ro = crossing.rollout(params, task, theta, cfg, steps)
+    end = np.concatenate([np.asarray(ro.q[-1] - task.q_end), np.asarray(ro.qd[-1])])
+    want = 0.5 * np.sum((end / np.asarray(crossing.end_tolerance(cfg))) ** 2)
+    assert want > 1.0
+    got = float(crossing.loss(params, task, theta, cfg._replace(w_end=0.5), steps)[0]) - base
+    assert abs(got - want) <= 1e-10 * want
+    sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    assert float(crossing.loss(params, sine, theta, cfg._replace(w_end=0.5), steps)[0]) == float(
+        crossing.loss(params, sine, theta, cfg, steps)[0])
+
+
+def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, monkeypatch):
+    # crossing.restarts: rest to rest, the config and then one with w_end = 0.1; a sine, the config
+    # alone. input_task, with optimise replaced by a stand-in that succeeds only with w_end > 0 (and
+    # returns the stored Fig. 4 solution): the second run's plan and config are kept, iterations and
+    # wall times add up, and the plan arrives.
+    task, theta = fig4
+    cfg = crossing.CrossingConfig()
+    tried = crossing.restarts(task, cfg)
+    assert [c.w_end for c in tried] == [0.0, 0.1] and tried[1].end_restarts == ()
+    sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    assert crossing.restarts(sine, cfg) == [cfg]
+    seen = []
+
+    def fake_optimise(p, t, c, quiet=True):
+        seen.append(c.w_end)
+        return crossing.CrossingResult(np.asarray(theta) * (c.w_end > 0), c.w_end > 0, 7, 5,
+                                       {"loss": np.array([c.w_end])}, 2.0)
+
+    monkeypatch.setattr(crossing, "optimise", fake_optimise)
+    ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
+    r = crossing.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
+                            float(task.q_end[2]), 2.0, cfg=cfg)
+    assert seen == [0.0, 0.1] and r.iterations == 14 and r.wall_time_s == 4.0
+    assert r.path.config.w_end == 0.1 and r.history["loss"][0] == 0.1
+    assert crossing.goal_met(r.path)[0] and bool(r.report.feasible)
 
 
 def test_backwards_deg():
