@@ -271,41 +271,35 @@ def _read_tasks(path) -> list[dict]:
 
 
 def _plan_batch(args, p) -> int:
-    """``dejax plan --batch``: refine every task in one vmapped call and write one HDF5."""
+    """``dejax plan --batch``: the band tasks refined in one vmapped call (``--parametrization auto``: with
+    the input-space planner across the straight pose and where the band fails); one HDF5 for all."""
+    import time
+
     import numpy as np
 
-    from . import io, planning, refine
+    from . import io, refine
 
     if args.method != "gradient" or args.parametrization not in ("band", "auto"):
-        raise UserError("--batch runs gradient refinement of the band parametrization (--method gradient, "
-                        "--parametrization band or auto, the defaults)")
+        raise UserError("--batch plans by gradient (--method gradient) with --parametrization auto (the "
+                        "default: band refinement, input space across the middle or where it fails) or band")
     tasks = _read_tasks(args.batch)
     with _user_errors():
         io.check_writable(args.out)
         ws = io.read_workspace(args.workspace, expect_params=p)
-    specs = []
-    for i, t in enumerate(tasks):
-        try:
-            if t["profile"] == "quintic":
-                specs.append(planning.band_task(p, ws["q"], ws["u"], ws["stable"], "quintic",
-                                                np.radians(t["alpha_start_deg"]), np.radians(t["alpha_end_deg"]),
-                                                t["duration_s"]))
-            else:
-                specs.append(planning.band_task(p, ws["q"], ws["u"], ws["stable"], "sine", np.radians(t["amp_deg"]),
-                                                t["freq_hz"], t["duration_s"], np.radians(t["center_deg"])))
-        except planning.PlanningError as exc:
-            raise UserError(f"task {i}: {exc}") from None
-    cfg = refine.config_for([(t["profile"], t["duration_s"], t.get("freq_hz", 0.0)) for t in tasks],
-                            **({} if args.max_iter is None else {"max_iter": args.max_iter}))
-    r = refine.refine_batch(p, refine.stack(specs), cfg, quiet=args.quiet)
-    results = []
-    for k, spec in enumerate(specs):
-        pl, rep, cl, emax, erms, u_ok = refine.verify(p, spec, r.theta[k])
-        n = int(r.iterations[k]) + 1
-        results.append(planning.TaskResult(
-            pl, rep, refine.Correction(r.theta[k], refine.CORRECTION_SCALE), int(r.iterations[k]), r.wall_time_s,
-            "band", spec.band, cl, emax, erms, u_ok,
-            {"loss": r.loss_history[k, :n], "violation": r.violation_history[k, :n]}))
+    rows = [("quintic", np.radians(t["alpha_start_deg"]), np.radians(t["alpha_end_deg"]), t["duration_s"], 0.0)
+            if t["profile"] == "quintic" else
+            ("sine", np.radians(t["amp_deg"]), t["freq_hz"], t["duration_s"], np.radians(t["center_deg"]))
+            for t in tasks]
+    wsa = (ws["q"], ws["u"], ws["stable"])
+    t0 = time.perf_counter()
+    with _user_errors():
+        if args.parametrization == "auto":
+            results = refine.auto_batch(p, *wsa, rows, max_iter=args.max_iter, quiet=args.quiet)
+        else:
+            specs = refine.task_specs(p, *wsa, rows)
+            cfg = refine.batch_config(rows, **({} if args.max_iter is None else {"max_iter": args.max_iter}))
+            results = refine.band_batch(p, specs, cfg, args.quiet)
+    wall = time.perf_counter() - t0
     with _user_errors():
         io.write_batch(args.out, p, results, tasks)
     if not args.quiet:
@@ -313,9 +307,11 @@ def _plan_batch(args, p) -> int:
         for t, res in zip(tasks, results):
             label = (f"quintic {t['alpha_start_deg']:g} {t['alpha_end_deg']:g}" if t["profile"] == "quintic"
                      else f"sine {t['amp_deg']:g} {t['freq_hz']:g} c={t['center_deg']:g}")
-            print(_summary_row(f"{label} T={t['duration_s']:g}", res, p))
-        ok = sum(bool(x.report.feasible) and x.tracking_max < cfg.track_tol for x in results)
-        print(f"{ok}/{len(results)} feasible and tracked; refined in {r.wall_time_s:.1f} s; wrote {args.out}")
+            print(_summary_row(f"{label} T={t['duration_s']:g} ({res.parametrization})", res, p))
+        ok = sum(refine.succeeded(x) for x in results)
+        n_in = sum(x.parametrization == "input" for x in results)
+        print(f"{ok}/{len(results)} feasible and tracked ({n_in} planned in input space); planned in {wall:.1f} s; "
+              f"wrote {args.out}")
     return 0
 
 

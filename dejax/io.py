@@ -303,9 +303,13 @@ def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: l
 
     Layout: the usual header; one group ``task_NNN`` per task (the trajectory
     layout, plus its task description as the ``task`` attribute); and a
-    ``summary`` group with one entry per task: ``feasible``, ``iterations``,
-    ``tracking_max``, ``u_min``, ``u_max``, ``margin``.
+    ``summary`` group with one entry per task: ``feasible`` (u in U), ``succeeded``
+    (``refine.succeeded``: also tracked, and an input-space plan's goal met),
+    ``parametrization`` (``band`` or ``input``), ``iterations``, ``tracking_max``,
+    ``u_min``, ``u_max``, ``margin``.
     """
+    from .refine import succeeded
+
     def write(f):
         write_header(f, params)
         for k, (res, task) in enumerate(zip(results, tasks)):
@@ -314,6 +318,8 @@ def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: l
             g.attrs["task"] = json.dumps(task)
         s = f.create_group("summary")
         s["feasible"] = np.array([bool(r.report.feasible) for r in results])
+        s["succeeded"] = np.array([succeeded(r) for r in results])
+        s["parametrization"] = np.array([r.parametrization for r in results], dtype=h5py.string_dtype())
         s["iterations"] = np.array([int(r.iterations) for r in results])
         s["tracking_max"] = np.array([r.tracking_max for r in results])
         s["u_min"] = np.array([float(r.report.u_min) for r in results])

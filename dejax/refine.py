@@ -488,22 +488,112 @@ def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
         A ``planning.TaskResult`` whose ``parametrization`` says which planner made it (``"band"``
         or ``"input"``).
     """
-    from . import crossing
-
-    sine = profile == "sine"
-    cfg = cfg if cfg is not None else config_for([(profile, duration, b if sine else 0.0)])
-    input_cfg = input_cfg if input_cfg is not None else crossing.default_config(profile, a if sine else 0.0,
-                                                                                 duration)
-
-    def in_input_space():
-        return crossing.input_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, input_cfg,
-                                   quiet=quiet)
-
+    cfg = cfg if cfg is not None else config_for([(profile, duration, b if profile == "sine" else 0.0)])
+    in_input_space = _input_planner(p, ws_q, ws_u, ws_stable, (profile, a, b, duration, center), input_cfg, quiet)
     if crosses_straight_pose(profile, a, b, center):
         return in_input_space()
     band = refine_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, cfg, quiet=quiet)
-    if succeeded(band, cfg.track_tol):
+    return _or_input_space(band, in_input_space, cfg.track_tol)
+
+
+def _input_planner(p, ws_q, ws_u, ws_stable, task: tuple, input_cfg=None, quiet: bool = True, **overrides):
+    """A thunk that plans ``task = (profile, a, b, duration, center)`` in input space
+    (``crossing.input_task``), with ``input_cfg`` (default ``crossing.default_config`` for the task,
+    with ``overrides``)."""
+    from . import crossing
+
+    profile, a, b, duration, center = task
+    if input_cfg is None:
+        input_cfg = crossing.default_config(profile, a if profile == "sine" else 0.0, duration)._replace(**overrides)
+    return lambda: crossing.input_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, input_cfg,
+                                       quiet=quiet)
+
+
+def _or_input_space(band: planning.TaskResult, in_input_space, track_tol: float) -> planning.TaskResult:
+    """``band`` if it ``succeeded``; else the input-space result ``in_input_space()`` if that succeeds, else
+    ``band``; after a fallback, ``wall_time_s`` counts both."""
+    if succeeded(band, track_tol):
         return band
     other = in_input_space()
-    chosen = other if succeeded(other, cfg.track_tol) else band
+    chosen = other if succeeded(other, track_tol) else band
     return chosen._replace(wall_time_s=band.wall_time_s + other.wall_time_s)
+
+
+def task_specs(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray,
+               tasks: list[tuple]) -> list[planning.TaskSpec]:
+    """The band ``TaskSpec`` of each task ``(profile, a, b, duration, center)`` (``planning.band_task``'s
+    arguments: rad, Hz, s).
+
+    Raises:
+        planning.PlanningError: ``task i: …`` for the first task that cannot be set up.
+    """
+    specs = []
+    for i, (profile, a, b, duration, center) in enumerate(tasks):
+        try:
+            specs.append(planning.band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center))
+        except planning.PlanningError as exc:
+            raise planning.PlanningError(f"task {i}: {exc}") from None
+    return specs
+
+
+def batch_config(tasks: list[tuple], **overrides) -> RefineConfig:
+    """``config_for`` a list of tasks ``(profile, a, b, duration, center)``."""
+    return config_for([(t[0], t[3], t[2] if t[0] == "sine" else 0.0) for t in tasks], **overrides)
+
+
+def band_batch(p: Params, specs: list[planning.TaskSpec], cfg: RefineConfig,
+               quiet: bool = True) -> list[planning.TaskResult]:
+    """Refine band tasks together (``refine_batch``), then re-plan and track each at the full step (``verify``).
+
+    Returns:
+        One ``planning.TaskResult`` per spec, each with the whole batch's refinement wall time.
+    """
+    r = refine_batch(p, stack(specs), cfg, quiet=quiet)
+    results = []
+    for k, spec in enumerate(specs):
+        pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[k])
+        n = int(r.iterations[k]) + 1
+        results.append(planning.TaskResult(
+            pl, rep, Correction(r.theta[k], CORRECTION_SCALE), int(r.iterations[k]), r.wall_time_s, "band",
+            spec.band, cl, emax, erms, u_ok, {"loss": r.loss_history[k, :n], "violation": r.violation_history[k, :n]}))
+    return results
+
+
+def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, tasks: list[tuple],
+               cfg: RefineConfig | None = None, max_iter: int | None = None,
+               quiet: bool = True) -> list[planning.TaskResult]:
+    """``auto_task`` for many tasks (``dejax plan --batch``), with the band tasks refined together.
+
+    Every task not across the straight pose is band-refined in one ``band_batch`` (vmapped, jitted
+    steps); the ones across it, and the band tasks that do not ``succeeded``, are then planned one
+    after the other in input space (``crossing.input_task`` with ``crossing.default_config``), as
+    ``auto_task`` does.
+
+    Args:
+        p, ws_q, ws_u, ws_stable: as ``auto_task``.
+        tasks: ``(profile, a, b, duration, center)`` per task, as ``auto_task``'s arguments (rad, Hz, s).
+        cfg: band refinement settings (default ``batch_config`` of the band tasks).
+        max_iter: replaces ``max_iter`` in the default settings of both planners.
+        quiet: no progress bars.
+
+    Returns:
+        One ``planning.TaskResult`` per task. A band result's ``wall_time_s`` is the whole batch's
+        refinement; a fallback's adds its own input-space planning.
+
+    Raises:
+        planning.PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
+            task before anything is refined).
+    """
+    iters = {} if max_iter is None else {"max_iter": max_iter}
+    specs = task_specs(p, ws_q, ws_u, ws_stable, tasks)
+    cross = [crosses_straight_pose(t[0], t[1], t[2], t[4]) for t in tasks]
+    band_idx = [i for i, c in enumerate(cross) if not c]
+    cfg = cfg if cfg is not None else batch_config([tasks[i] for i in band_idx] or tasks, **iters)
+    results: list = [None] * len(tasks)
+    if band_idx:
+        for i, r in zip(band_idx, band_batch(p, [specs[i] for i in band_idx], cfg, quiet)):
+            results[i] = r
+    for i, task in enumerate(tasks):
+        in_input_space = _input_planner(p, ws_q, ws_u, ws_stable, task, quiet=quiet, **iters)
+        results[i] = in_input_space() if cross[i] else _or_input_space(results[i], in_input_space, cfg.track_tol)
+    return results

@@ -150,8 +150,8 @@ def test_plan_across_the_straight_pose_goes_to_input_space_end_to_end(tmp_path, 
 
 
 def test_plan_batch_end_to_end(tmp_path, small_workspace):
-    # --batch (gradient refinement, the default method) on two tasks: one
-    # HDF5 with a group per task and the per-task summary.
+    # --batch (gradient refinement, the default method, --parametrization auto) on two tasks on one
+    # side, which the band refinement solves: one HDF5 with a group per task and the per-task summary.
     import h5py
 
     tasks = tmp_path / "tasks.json"
@@ -163,7 +163,8 @@ def test_plan_batch_end_to_end(tmp_path, small_workspace):
             "--max-iter", "5", "--quiet")
     assert r.returncode == 0, r.stderr
     with h5py.File(out, "r") as f:
-        assert f["summary/feasible"][:].all() and "task_001/planned/u" in f
+        assert f["summary/feasible"][:].all() and f["summary/succeeded"][:].all() and "task_001/planned/u" in f
+        assert [x.decode() for x in f["summary/parametrization"][:]] == ["band", "band"]
 
 
 @pytest.mark.parametrize("content, message", [

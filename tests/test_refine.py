@@ -179,3 +179,29 @@ def test_auto_task_picks_the_planner(params, monkeypatch):
         outcome.update(band=band_ok, input=input_ok)
         r = refine.auto_task(params, *ws, prof, a, b, 1.0, -0.2, refine.RefineConfig(), crossing.CrossingConfig())
         assert calls == want_calls and r.parametrization == want_par and r.wall_time_s == want_wall
+
+
+def test_auto_batch_routes_like_auto_task(params, monkeypatch):
+    # refine.auto_batch with stand-ins for the band batch and the input-space planner: the tasks
+    # across the straight pose skip the band batch and go to input space; the others are refined in
+    # one band_batch call; a band failure falls back to input space, kept only if it succeeds, with
+    # both wall times.
+    from conftest import stand_in_result as fake
+    from dejax import crossing
+
+    tasks = [("quintic", -0.3, -0.1, 1.0, 0.0),   # band ok
+             ("quintic", -0.3, 0.2, 1.0, 0.0),    # across: input
+             ("quintic", 0.1, 0.3, 1.0, 0.0),     # band fails, input ok
+             ("sine", 0.05, 1.0, 1.0, -0.2)]      # band fails, input fails: band kept
+    band_ok, input_ok = {-0.1: True, 0.3: False, 1.0: False}, {0.2: True, 0.3: True, 1.0: False}
+    batches, inputs = [], []
+    monkeypatch.setattr(refine, "task_specs", lambda p, q, u, s, ts: [t[2] for t in ts])  # spec := b
+    monkeypatch.setattr(refine, "band_batch", lambda p, specs, cfg, quiet: batches.append(specs)
+                        or [fake("band", band_ok[b], 1.0) for b in specs])
+    monkeypatch.setattr(crossing, "input_task", lambda p, q, u, s, prof, a, b, *rest, **k: inputs.append(b)
+                        or fake("input", input_ok[b], 10.0))
+    monkeypatch.setattr(crossing, "goal_met", lambda path: (True, ""))
+    rs = refine.auto_batch(params, None, None, None, tasks)
+    assert batches == [[-0.1, 0.3, 1.0]] and inputs == [0.2, 0.3, 1.0]
+    assert [r.parametrization for r in rs] == ["band", "input", "input", "band"]
+    assert [r.wall_time_s for r in rs] == [1.0, 10.0, 11.0, 11.0]
