@@ -76,8 +76,8 @@ class CrossingConfig(NamedTuple):
         w_monotone: weight of the backwards-α penalty (scale 0.01 rad/s); 0 = off.
         w_reg: weight of ``|θ|²``.
         w_end: weight of the terminal residual ``end_error / end_tolerance`` (rest to rest); 0 = off.
-        end_restarts: ``input_task`` restarts a rest-to-rest task that failed from the first guess
-            once per value here, with ``w_end`` set to it (``restarts``).
+        restarts: ``input_task`` restarts a rest-to-rest task that failed from the first guess with
+            the configs of ``restarts``; False = no restarts.
         end_tol_q, end_tol_v: success: final |q − q_end| ≤ end_tol_q [m, m, rad] and
             |q̇| ≤ end_tol_v [m/s, m/s, rad/s], elementwise.
         overshoot_tol_deg: success: α overshoots α_end by at most this [deg].
@@ -98,7 +98,7 @@ class CrossingConfig(NamedTuple):
     w_monotone: float = 0.0
     w_reg: float = 1e-4
     w_end: float = 0.0
-    end_restarts: tuple = (0.1,)
+    restarts: bool = True
     end_tol_q: tuple = (1e-5, 1e-5, 1e-4)
     end_tol_v: tuple = (1e-4, 1e-4, 1e-3)
     overshoot_tol_deg: float = 0.1
@@ -506,20 +506,32 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
                           time.perf_counter() - t0)
 
 
-def restarts(task: Task, cfg: CrossingConfig) -> list[CrossingConfig]:
-    """The configs ``input_task`` tries in turn: ``cfg``, then, rest to rest, ``cfg`` with ``w_end``
-    from each of ``cfg.end_restarts``.
+RESTART_W_END = 0.1
+"""``w_end`` of the first restart (``restarts``)."""
 
-    The landscape is rough: the settle window's mean error and the final state pull Adam along
-    different paths. Measured on the default workspace (bench_refine's cross quintics, 300
-    steps each): without a terminal term the 2 s move −17.9° → 21.8° arrives and the 3 s move
-    −14.2° → 11.6° stalls 3.6× off its α tolerance; with ``w_end = 0.1`` the 3 s move arrives
-    (170 steps) and the 2 s one stalls; with 0.03, 1 or 10 neither arrives. Both arrive
-    with the restart.
+
+def restarts(task: Task, cfg: CrossingConfig) -> list[CrossingConfig]:
+    """The configs ``input_task`` tries in turn on a task: ``cfg``; then, rest to rest (and if
+    ``cfg.restarts``), ``cfg`` with the terminal term (``w_end = RESTART_W_END``), and ``cfg`` with
+    twice the bumps and twice the steps, each from the first guess.
+
+    The landscape is rough, and which changes reach a solution depends on the task. Measured on
+    the default workspace (bench_refine's cross quintics, session 9):
+
+    * −17.9° → 21.8° in 2 s arrives with ``cfg`` (174 steps), but neither with the terminal
+      term (300 steps) nor with 32 bumps (600);
+    * −14.2° → 11.6° in 3 s stalls with ``cfg`` (3.6× off its α tolerance after 300 steps; 500
+      did not help) and with 32 bumps (600), and arrives with the terminal term (170 steps);
+    * −24.7° → 14.2° in 1 s stalls with ``cfg`` (900 steps), with the terminal term (300 and
+      900), with 24 bumps, a settle window of 0.2 T and end ramps of 0.05 T or 0.2 T, and
+      arrives with 32 bumps (394 steps of 600).
+
+    ``w_end`` of 0.03, 1 or 10 solved none of the first two.
     """
-    if int(task.kind) != REST_TO_REST:
+    if int(task.kind) != REST_TO_REST or not cfg.restarts:
         return [cfg]
-    return [cfg] + [cfg._replace(w_end=float(w), end_restarts=()) for w in cfg.end_restarts]
+    return [cfg, cfg._replace(w_end=RESTART_W_END, restarts=False),
+            cfg._replace(basis=2 * cfg.basis, max_iter=2 * cfg.max_iter, restarts=False)]
 
 
 def plan(p: Params, task: Task, theta: Array, cfg: CrossingConfig = CrossingConfig(),

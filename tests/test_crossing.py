@@ -190,14 +190,16 @@ def test_terminal_term_is_the_scaled_final_state_error(params, fig4):
 
 
 def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, monkeypatch):
-    # crossing.restarts: rest to rest, the config and then one with w_end = 0.1; a sine, the config
-    # alone. input_task, with optimise replaced by a stand-in that succeeds only with w_end > 0 (and
-    # returns the stored Fig. 4 solution): the second run's plan and config are kept, iterations and
-    # wall times add up, and the plan arrives.
+    # crossing.restarts: rest to rest, the config, then with w_end = 0.1, then with twice the bumps
+    # and steps; a sine, the config alone. input_task, with optimise replaced by a stand-in that
+    # succeeds only with w_end > 0 (and returns the stored Fig. 4 solution): the second run's plan and
+    # config are kept, the third never runs, iterations and wall times add up, and the plan arrives.
     task, theta = fig4
     cfg = crossing.CrossingConfig()
     tried = crossing.restarts(task, cfg)
-    assert [c.w_end for c in tried] == [0.0, 0.1] and tried[1].end_restarts == ()
+    assert [(c.w_end, c.basis, c.max_iter, c.restarts) for c in tried] == [
+        (0.0, 16, 300, True), (0.1, 16, 300, False), (0.0, 32, 600, False)]
+    assert crossing.restarts(task, cfg._replace(restarts=False)) == [cfg._replace(restarts=False)]
     sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
     assert crossing.restarts(sine, cfg) == [cfg]
     seen = []
