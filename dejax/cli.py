@@ -465,7 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
     prof.add_argument("--sine", nargs=2, type=float, metavar=("AMP", "FREQ"), help="C + AMP sin(2 pi FREQ t)")
     pp.add_argument("--center", type=float, default=0.0, help="sine centre C [deg] (default 0)")
     prof.add_argument("--batch", metavar="TASKS.json",
-                      help="refine many tasks in one vmapped call (JSON list; see the README)")
+                      help="plan many tasks: the band tasks refined in one vmapped call (JSON list; see the "
+                           "README)")
     pp.add_argument("--duration", type=float, help="duration T [s] (with --quintic or --sine)")
     pp.add_argument("--method", choices=["gradient", "random"], default="gradient",
                     help="gradient (default): optax refinement of the qy correction through differentiable "
@@ -473,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--parametrization", choices=["auto"] + list(PARAMETRIZATIONS) + ["input"], default="auto",
                     help="auto (default): with --method gradient, input for a task whose alpha range holds the "
                          "straight pose (0 deg), else band, then input if the band plan is not feasible and "
-                         "tracked (with --method random: band; with --batch: band); band: qy and alpha along "
+                         "tracked (with --method random: band); band: qy and alpha along "
                          "the band's exact centreline, walked in qx; paper: alpha planned, qy = P10(alpha) "
                          "fitted over the equilibria; input: the DEA inputs planned inside U and q from the "
                          "forward dynamics (crosses the unstable middle; --method gradient only)")
@@ -481,7 +482,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="iterations: random humps (default 50), gradient refinement steps: Adam, then "
                          "Levenberg-Marquardt (default 60) or, with "
                          "--parametrization input, input-space steps: Adam, then Levenberg-Marquardt (default 300; "
-                         "400 for a sine); with auto, the same number for whichever planner runs")
+                         "400 for a sine; a rest-to-rest move that fails is restarted, the last time with twice the "
+                         "steps); with auto, the same number for whichever planner runs")
     pp.add_argument("--seed", type=int, default=0)
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
     pp.add_argument("--quiet", action="store_true")
