@@ -438,12 +438,7 @@ def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
     Arguments as ``planning.task_planner``; ``cfg`` sets the refinement.
     """
     spec = planning.band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
-    r = refine_batch(p, stack([spec]), cfg, quiet=quiet)
-    pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[0])
-    n = int(r.iterations[0]) + 1
-    history = {"loss": r.loss_history[0, :n], "violation": r.violation_history[0, :n]}
-    return planning.TaskResult(pl, rep, Correction(r.theta[0], CORRECTION_SCALE), int(r.iterations[0]),
-                               r.wall_time_s, "band", spec.band, cl, emax, erms, u_ok, history)
+    return band_batch(p, [spec], cfg, quiet)[0]
 
 
 def succeeded(r: planning.TaskResult, track_tol: float = RefineConfig().track_tol) -> bool:
@@ -488,7 +483,7 @@ def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
         A ``planning.TaskResult`` whose ``parametrization`` says which planner made it (``"band"``
         or ``"input"``).
     """
-    cfg = cfg if cfg is not None else config_for([(profile, duration, b if profile == "sine" else 0.0)])
+    cfg = cfg if cfg is not None else batch_config([(profile, a, b, duration, center)])
     in_input_space = _input_planner(p, ws_q, ws_u, ws_stable, (profile, a, b, duration, center), input_cfg, quiet)
     if crosses_straight_pose(profile, a, b, center):
         return in_input_space()
