@@ -137,10 +137,9 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
         if method == "gradient":
             from . import crossing
 
-            sine = profile == "sine"
             iters = {} if max_iter is None else {"max_iter": max_iter}
-            band_cfg = refine.config_for([(profile, duration, b if sine else 0.0)], **iters)
-            input_cfg = crossing.default_config(profile, a if sine else 0.0, duration)._replace(**iters)
+            task = (profile, a, b, duration, np.radians(center))
+            band_cfg, input_cfg = refine.batch_config([task], **iters), refine.input_config(task, **iters)
             args = (p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center))
             if parametrization == "auto":
                 return refine.auto_task(*args, band_cfg, input_cfg, quiet=quiet)

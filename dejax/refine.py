@@ -491,15 +491,23 @@ def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     return _or_input_space(band, in_input_space, cfg.track_tol)
 
 
+def input_config(task: tuple, **overrides):
+    """``crossing.default_config`` for ``task = (profile, a, b, duration, center)``, with ``overrides``
+    replacing its fields."""
+    from . import crossing
+
+    profile, a, _, duration, _ = task
+    return crossing.default_config(profile, a if profile == "sine" else 0.0, duration)._replace(**overrides)
+
+
 def _input_planner(p, ws_q, ws_u, ws_stable, task: tuple, input_cfg=None, quiet: bool = True, **overrides):
     """A thunk that plans ``task = (profile, a, b, duration, center)`` in input space
-    (``crossing.input_task``), with ``input_cfg`` (default ``crossing.default_config`` for the task,
-    with ``overrides``)."""
+    (``crossing.input_task``), with ``input_cfg`` (default ``input_config(task, **overrides)``)."""
     from . import crossing
 
     profile, a, b, duration, center = task
     if input_cfg is None:
-        input_cfg = crossing.default_config(profile, a if profile == "sine" else 0.0, duration)._replace(**overrides)
+        input_cfg = input_config(task, **overrides)
     return lambda: crossing.input_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, input_cfg,
                                        quiet=quiet)
 
