@@ -107,6 +107,15 @@ def cmd_plot_workspace(args) -> int:
     return 0
 
 
+def _task_rad(profile, a, b, duration, center) -> tuple:
+    """A task from the command line (angles in degrees, frequency in Hz) as the planners take it:
+    ``(profile, a, b, duration, center)`` with the angles in radians."""
+    import numpy as np
+
+    b = np.radians(b) if profile == "quintic" else b
+    return profile, np.radians(a), b, duration, np.radians(center)
+
+
 def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametrization="band", method="random",
                quiet=True):
     """Run one planning task; angles in degrees, frequency in Hz."""
@@ -114,12 +123,12 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
 
     from . import planning, refine
 
+    task = _task_rad(profile, a, b, duration, center)
+    _, a, b, _, center = task
     if profile == "quintic":
-        a, b = np.radians(a), np.radians(b)
         ends = {"alpha start": a, "alpha end": b}
     else:
-        a = np.radians(a)
-        ends = {"center - amp": np.radians(center) - abs(a), "center + amp": np.radians(center) + abs(a)}
+        ends = {"center - amp": center - abs(a), "center + amp": center + abs(a)}
     lo, hi = ws["q"][:, 2].min(), ws["q"][:, 2].max()
     tol = np.radians(planning.ALPHA_TOL_DEG)
     for name, val in ends.items():
@@ -137,16 +146,15 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
         if method == "gradient":
             from . import crossing
 
-            iters = {} if max_iter is None else {"max_iter": max_iter}
-            task = (profile, a, b, duration, np.radians(center))
+            iters = refine.max_iter_override(max_iter)
             band_cfg, input_cfg = refine.batch_config([task], **iters), refine.input_config(task, **iters)
-            args = (p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center))
+            args = (p, ws["q"], ws["u"], ws["stable"], *task)
             if parametrization == "auto":
                 return refine.auto_task(*args, band_cfg, input_cfg, quiet=quiet)
             if parametrization == "input":
                 return crossing.input_task(*args, input_cfg, quiet=quiet)
             return refine.refine_task(*args, band_cfg, quiet=quiet)
-        return planning.run_task(p, ws["q"], ws["u"], ws["stable"], profile, a, b, duration, np.radians(center),
+        return planning.run_task(p, ws["q"], ws["u"], ws["stable"], *task,
                                  max_iter=50 if max_iter is None else max_iter, seed=seed,
                                  parametrization=parametrization)
 
@@ -173,13 +181,11 @@ SUMMARY_HEADER = (f"{'case':44s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>1
 
 def _auto_reason(r, profile, a, b, center) -> str:
     """Why ``--parametrization auto`` kept the planner it did (angles in degrees)."""
-    import numpy as np
-
     from . import refine
 
     if r.parametrization == "input":
-        ab = (np.radians(a), np.radians(b)) if profile == "quintic" else (np.radians(a), b)
-        crossed = refine.crosses_straight_pose(profile, *ab, np.radians(center))
+        profile, a, b, _, center = _task_rad(profile, a, b, 0.0, center)
+        crossed = refine.crosses_straight_pose(profile, a, b, center)
         return (" (the alpha range holds the straight pose)" if crossed
                 else " (the band refinement did not succeed)")
     return "" if refine.succeeded(r) else " (the input-space planner did not succeed either)"
@@ -274,8 +280,6 @@ def _plan_batch(args, p) -> int:
     the input-space planner across the straight pose and where the band fails); one HDF5 for all."""
     import time
 
-    import numpy as np
-
     from . import io, refine
 
     if args.method != "gradient" or args.parametrization not in ("band", "auto"):
@@ -285,9 +289,9 @@ def _plan_batch(args, p) -> int:
     with _user_errors():
         io.check_writable(args.out)
         ws = io.read_workspace(args.workspace, expect_params=p)
-    rows = [("quintic", np.radians(t["alpha_start_deg"]), np.radians(t["alpha_end_deg"]), t["duration_s"], 0.0)
+    rows = [_task_rad("quintic", t["alpha_start_deg"], t["alpha_end_deg"], t["duration_s"], 0.0)
             if t["profile"] == "quintic" else
-            ("sine", np.radians(t["amp_deg"]), t["freq_hz"], t["duration_s"], np.radians(t["center_deg"]))
+            _task_rad("sine", t["amp_deg"], t["freq_hz"], t["duration_s"], t["center_deg"])
             for t in tasks]
     wsa = (ws["q"], ws["u"], ws["stable"])
     t0 = time.perf_counter()
@@ -296,7 +300,7 @@ def _plan_batch(args, p) -> int:
             results = refine.auto_batch(p, *wsa, rows, max_iter=args.max_iter, quiet=args.quiet)
         else:
             specs = refine.task_specs(p, *wsa, rows)
-            cfg = refine.batch_config(rows, **({} if args.max_iter is None else {"max_iter": args.max_iter}))
+            cfg = refine.batch_config(rows, **refine.max_iter_override(args.max_iter))
             results = refine.band_batch(p, specs, cfg, args.quiet)
     wall = time.perf_counter() - t0
     with _user_errors():

@@ -539,6 +539,11 @@ def task_specs(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     return specs
 
 
+def max_iter_override(max_iter: int | None) -> dict:
+    """``{"max_iter": max_iter}``, or no override (``{}``) for None: a ``--max-iter`` for either planner's config."""
+    return {} if max_iter is None else {"max_iter": max_iter}
+
+
 def batch_config(tasks: list[tuple], **overrides) -> RefineConfig:
     """``config_for`` a list of tasks ``(profile, a, b, duration, center)``."""
     return config_for([(t[0], t[3], t[2] if t[0] == "sine" else 0.0) for t in tasks], **overrides)
@@ -587,7 +592,7 @@ def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
         planning.PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
             task before anything is refined).
     """
-    iters = {} if max_iter is None else {"max_iter": max_iter}
+    iters = max_iter_override(max_iter)
     specs = task_specs(p, ws_q, ws_u, ws_stable, tasks)
     cross = [crosses_straight_pose(t[0], t[1], t[2], t[4]) for t in tasks]
     band_idx = [i for i, c in enumerate(cross) if not c]

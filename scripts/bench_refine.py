@@ -3,8 +3,9 @@
 A seeded suite of tasks over the whole workspace: quintic moves between
 random stable equilibria within each side and across the unstable middle,
 durations 0.5–3 s, and sinusoids of several amplitudes, centres and
-frequencies. The random retry plans in the band parametrization; the gradient
-method is ``refine.auto_task`` (``dejax plan``'s default): band refinement, and
+frequencies. Three methods: the paper's own planner with its random retry
+(``parametrization="paper"``: qy = P10(α) + hump), the same retry in the band
+parametrization, and the gradient method, ``refine.auto_task`` (``dejax plan``'s default): band refinement, and
 the input-space planner (``dejax.crossing``) for a task across the straight
 pose or one the band refinement does not solve. Success: planned u in U at
 every sample (dt = 1e-4 s), closed-loop max task-space error < 1e-4 (m, rad)
@@ -71,6 +72,22 @@ def run_random(p, spec, T):
     return bool(res.report.feasible) and emax < TRACK_TOL, res.iterations, res.wall_time_s, res.report
 
 
+def run_paper(p, ws, t):
+    """The paper's own planner with its retry: α planned, ``qy = P10(α) + hump`` (``parametrization="paper"``).
+    Its attempt is a new jitted closure per task, compiled (one hump-free attempt) before the retry is timed."""
+    _, prof, a, b, T, c = t
+    try:
+        attempt, _ = planning.task_planner(p, ws["q"], ws["u"], ws["stable"], prof, np.radians(a),
+                                           np.radians(b) if prof == "quintic" else b, T, np.radians(c),
+                                           dejax.simulate.DEFAULT_DT, "paper")
+    except planning.PlanningError as exc:  # e.g. no path through the equilibrium set
+        return False, 0, float("nan"), str(exc)
+    jax.block_until_ready(attempt(planning.NO_HUMP))
+    res = planning.random_retry(p, attempt, max_iter=RETRY_MAX_ITER)
+    ok = bool(res.report.feasible) and planning.track(p, res.plan, dejax.simulate.DEFAULT_DT)[1] < TRACK_TOL
+    return ok, res.iterations, res.wall_time_s, res.report
+
+
 def gradient_config(t, cfg):
     """The task's refinement settings: ``cfg`` with the correction basis ``refine.basis_for`` picks."""
     _, prof, _, b, T, _ = t
@@ -88,7 +105,7 @@ def run_gradient(p, ws, t, cfg):
 
 
 def figure(rows, classes, path):
-    """Success per class for both methods, and wall time per task (random against gradient)."""
+    """Success per class for the three methods, and wall time per task (random against gradient)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -96,14 +113,16 @@ def figure(rows, classes, path):
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
     x = np.arange(len(classes))
-    for k, (m, c) in enumerate((("random", "tab:orange"), ("gradient", "tab:blue"))):
+    for k, (m, c, lab) in enumerate((("paper", "tab:red", "paper (P10 + retry)"),
+                                     ("random", "tab:orange", "random (band + retry)"),
+                                     ("gradient", "tab:blue", "gradient (auto)"))):
         ok = [sum(r[f"{m}_ok"] for r in rows if r["class"] == cl) for cl in classes]
-        a1.bar(x + (k - 0.5) * 0.38, ok, 0.38, color=c, label=m)
+        a1.bar(x + (k - 1) * 0.28, ok, 0.28, color=c, label=lab)
     a1.bar(x, [sum(r["class"] == cl for r in rows) for cl in classes], 0.9, fill=False, edgecolor="k",
            label="tasks")
     a1.set_xticks(x, classes, rotation=15)
     a1.set_ylabel("tasks solved")
-    a1.legend()
+    a1.legend(fontsize=8)
     for cl, mk in zip(classes, "osD^v"):
         rs = [r for r in rows if r["class"] == cl]
         a2.scatter([r["random_s"] for r in rs], [r["gradient_s"] for r in rs], marker=mk, label=cl)
@@ -236,11 +255,14 @@ def main():
         for i in group:
             t, spec = tasks[i], specs[i]
             rr = run_random(p, spec, t[4])
+            pp = run_paper(p, ws, t)
             gg = run_gradient(p, ws, t, c)  # every task of the group has the group's basis
             rows[i] = {"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
                        "basis": c.basis,
                        "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
                        "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
+                       "paper_ok": pp[0], "paper_iter": pp[1], "paper_s": pp[2],
+                       "paper_margin_N": float(pp[3].margin) if not isinstance(pp[3], str) else float("nan"),
                        "gradient_ok": gg[0], "gradient_iter": gg[1], "gradient_s": gg[2],
                        "gradient_margin_N": float(gg[3].margin), "gradient_worst_t": float(gg[3].worst_time),
                        "gradient_parametrization": gg[4].parametrization, "gradient_goal": gg[5],
@@ -248,40 +270,48 @@ def main():
                        "gradient_loss": [float(x) for x in gg[4].history["loss"] if np.isfinite(x)]}
             r = rows[i]
             print(f"{r['class']:14s} {r['task']:38s} K={c.basis:2d} random {r['random_ok']!s:5s} "
-                  f"{r['random_iter']:3d} {r['random_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} "
+                  f"{r['random_iter']:3d} {r['random_s']:7.2f}s | paper {r['paper_ok']!s:5s} {r['paper_iter']:3d} "
+                  f"{r['paper_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} "
                   f"{r['gradient_iter']:3d} {r['gradient_s']:7.2f}s ({r['gradient_parametrization']})", flush=True)
         refine._STEP_CACHE.clear()
         jax.clear_caches()
 
     # Table.
     classes = sorted({r["class"] for r in rows})
-    unsolvable = [r for r in rows if not r["random_ok"] and not r["gradient_ok"]]
-    solvable = [r for r in rows if r["random_ok"] or r["gradient_ok"]]
+    methods = ("random", "paper", "gradient")
+    unsolvable = [r for r in rows if not any(r[f"{m}_ok"] for m in methods)]
+    solvable = [r for r in rows if any(r[f"{m}_ok"] for m in methods)]
     lines = [f"dejax bench_refine: {len(rows)} tasks; success = u in U, closed-loop max error < {TRACK_TOL:g} "
-             f"(and an input-space plan's goal); random retry (band) max_iter={RETRY_MAX_ITER}; gradient = "
+             f"(and an input-space plan's goal); random = the retry (max_iter={RETRY_MAX_ITER}) in the band "
+             f"parametrization; paper = the retry in the paper's (qy = P10(alpha) + hump); gradient = "
              f"refine.auto_task: band refinement max_iter={cfg.max_iter} (Adam {cfg.adam_iter} steps, lr "
              f"{cfg.learning_rate}, then Levenberg-Marquardt), input space (crossing.default_config) across the "
              f"straight pose or where the band fails",
-             f"{'class':14s} {'n':>3s} {'random ok':>9s} {'gradient ok':>11s} {'(in input)':>10s} {'med s rnd':>9s} "
-             f"{'med s grad':>10s} {'med it rnd':>10s} {'med it grad':>11s}"]
+             f"{'class':14s} {'n':>3s} {'random ok':>9s} {'paper ok':>8s} {'gradient ok':>11s} {'(in input)':>10s} "
+             f"{'med s rnd':>9s} {'med s pap':>9s} {'med s grad':>10s} {'med it rnd':>10s} {'med it pap':>10s} "
+             f"{'med it grad':>11s}"]
     for c in classes + ["all"]:
         rs_ = [r for r in rows if c in ("all", r["class"])]
+        med = {m: (np.nanmedian([r[f"{m}_s"] for r in rs_]), np.median([r[f"{m}_iter"] for r in rs_]))
+               for m in methods}
         lines.append(f"{c:14s} {len(rs_):3d} {sum(r['random_ok'] for r in rs_):9d} "
-                     f"{sum(r['gradient_ok'] for r in rs_):11d} "
+                     f"{sum(r['paper_ok'] for r in rs_):8d} {sum(r['gradient_ok'] for r in rs_):11d} "
                      f"{sum(r['gradient_ok'] and r['gradient_parametrization'] == 'input' for r in rs_):10d} "
-                     f"{np.median([r['random_s'] for r in rs_]):9.3f} {np.median([r['gradient_s'] for r in rs_]):10.3f} "
-                     f"{np.median([r['random_iter'] for r in rs_]):10.1f} {np.median([r['gradient_iter'] for r in rs_]):11.1f}")
-    both = [r for r in rows if r["random_ok"] and r["gradient_ok"]]
-    if both:
-        lines.append(f"tasks both solve: {len(both)}; median time-to-feasible random "
-                     f"{np.median([r['random_s'] for r in both]):.3f} s, gradient "
-                     f"{np.median([r['gradient_s'] for r in both]):.3f} s, ratio "
-                     f"{np.median([r['random_s'] for r in both]) / np.median([r['gradient_s'] for r in both]):.2f}")
+                     f"{med['random'][0]:9.3f} {med['paper'][0]:9.3f} {med['gradient'][0]:10.3f} "
+                     f"{med['random'][1]:10.1f} {med['paper'][1]:10.1f} {med['gradient'][1]:11.1f}")
+    for m in ("random", "paper"):
+        both = [r for r in rows if r[f"{m}_ok"] and r["gradient_ok"]]
+        if both:
+            tm_, tg = np.median([r[f"{m}_s"] for r in both]), np.median([r["gradient_s"] for r in both])
+            lines.append(f"tasks {m} and gradient both solve: {len(both)} (of them {m} at iteration 0: "
+                         f"{sum(r[f'{m}_iter'] == 0 for r in both)}); median time-to-feasible {m} {tm_:.3f} s, "
+                         f"gradient {tg:.3f} s, ratio {tm_ / tg:.2f}")
     lines.append(f"solvable by some method: {len(solvable)}; gradient success on them "
                  f"{sum(r['gradient_ok'] for r in solvable)}/{len(solvable)}")
     lines.append(f"no method feasible ({len(unsolvable)}, counted apart):")
     for r in unsolvable:
-        lines.append(f"  {r['class']:14s} {r['task']:38s} best margin random {r['random_margin_N']:.3g} N at "
+        lines.append(f"  {r['class']:14s} {r['task']:38s} best margin paper {r['paper_margin_N']:.3g} N, "
+                     f"random {r['random_margin_N']:.3g} N at "
                      f"t={r['random_worst_t']:.3f} s, gradient {r['gradient_margin_N']:.3g} N at "
                      f"t={r['gradient_worst_t']:.3f} s ({r['gradient_parametrization']}"
                      f"{'; ' + r['gradient_goal'] if r['gradient_goal'] else ''}), zero dynamics diverged: "

@@ -32,6 +32,18 @@ def side_move(params, ws, alpha_end_deg, duration):
     return pl, qs, qe, fit
 
 
+def test_derivatives_match_closed_form():
+    # f = t² sin(ω t): f' and f'' in closed form; 1e-12 relative to their scale.
+    w = 7.3
+    f = lambda t: t**2 * jnp.sin(w * t)  # noqa: E731
+    for t in (0.0, 0.13, 0.9, 2.4):
+        v, d, dd = (float(x) for x in planning.derivatives(f, jnp.array(t)))
+        s, c = np.sin(w * t), np.cos(w * t)
+        exact = (t**2 * s, 2 * t * s + w * t**2 * c, 2 * s + 4 * w * t * c - w**2 * t**2 * s)
+        scale = 1.0 + w**2 * t**2
+        assert np.allclose((v, d, dd), exact, rtol=0, atol=1e-12 * scale)
+
+
 def test_quintic_and_hump_boundary_conditions():
     T = 1.7
     f = planning.quintic(-0.4, 0.3, T)
