@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import _lm, model, planning, simulate
+from . import _lanes, _lm, model, planning, simulate
 from ._progress import Progress
 from .model import Array, Params
 
@@ -298,6 +298,10 @@ def rollout(p: Params, task: Task, theta: Array, cfg: CrossingConfig, steps: int
         return simulate.rk4_step(f, x, dt), x
 
     x0 = jnp.concatenate([task.q_start, task.qd_start, jnp.zeros(1)])
+    # Measured on the 2-core CPU (a 2 s crossing, 4000 steps; session 10): an Adam step takes
+    # 104 ms as written, 161 and 194 ms with the scan unrolled 4 and 8 times (compiling 2× and
+    # 3.6× longer), and 284 ms without the checkpoint (the stored residuals cost more than the
+    # recomputation). The forward rollout alone takes 15 ms.
     xN, xs = jax.lax.scan(jax.checkpoint(step), x0, None, length=steps)
     xs = jnp.concatenate([xs, xN[None]])
     u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
@@ -378,11 +382,14 @@ def _steps(duration: float, dt: float) -> int:
 
 _COMPILED: dict = {}
 
+LANES = 8
+"""Most tasks per vmapped call of the input-space planner (``optimise_batch``)."""
+
 
 def _compiled(p: Params, cfg: CrossingConfig, steps: int):
-    """Jitted ``(θ, opt state, task) ↦ (θ', state', loss, aux)`` (an Adam step) and
-    ``(θ, task) ↦ (residuals, aux)`` and ``(θ, task) ↦ (∂residuals/∂θ, (residuals, aux))``,
-    cached per (config, steps)."""
+    """Jitted and vmapped over tasks (leading axis: task): ``(θ, opt state, task) ↦ (θ', state', loss,
+    aux)`` (an Adam step), ``(θ, task) ↦ (residuals, aux)`` and ``(θ, task) ↦ (∂residuals/∂θ,
+    (residuals, aux))``; cached per (config, steps)."""
     key = (cfg, steps)
     if key not in _COMPILED:
         opt = optax.adam(cfg.learning_rate)
@@ -400,10 +407,13 @@ def _compiled(p: Params, cfg: CrossingConfig, steps: int):
             r, aux = res(theta, task, pp)
             return r, (r, aux)
 
-        _COMPILED[key] = (opt, jax.jit(step), jax.jit(res), jax.jit(jax.jacfwd(with_res, has_aux=True)))
-    opt, step, res, jac = _COMPILED[key]
-    return (opt, lambda theta, state, task: step(theta, state, task, p), lambda theta, task: res(theta, task, p),
-            lambda theta, task: jac(theta, task, p))
+        def batched(f, n):  # vmapped over every argument but the parameters
+            return jax.jit(jax.vmap(f, in_axes=(0,) * n + (None,)))
+
+        _COMPILED[key] = (opt, batched(step, 3), batched(res, 2), batched(jax.jacfwd(with_res, has_aux=True), 2))
+    opt, vstep, vres, vjac = _COMPILED[key]  # new names: with_res must keep calling the unbatched res
+    return (opt, lambda theta, state, tasks: vstep(theta, state, tasks, p),
+            lambda theta, tasks: vres(theta, tasks, p), lambda theta, tasks: vjac(theta, tasks, p))
 
 
 class CrossingResult(NamedTuple):
@@ -415,7 +425,7 @@ class CrossingResult(NamedTuple):
         iterations: optimiser steps taken (Adam steps, then Levenberg–Marquardt trial steps).
         adam_iterations: how many of those were Adam steps.
         history: ``{"loss", "settle", "overshoot"}`` per evaluated iterate, f64[iterations + 1].
-        wall_time_s: wall time of the optimisation [s].
+        wall_time_s: wall time of the optimisation [s] (of the whole batch, for ``optimise_batch``).
     """
 
     theta: np.ndarray
@@ -425,6 +435,10 @@ class CrossingResult(NamedTuple):
     history: dict
     wall_time_s: float
 
+
+def stack(tasks: list[Task]) -> Task:
+    """Stack tasks along a new leading axis (for ``optimise_batch``)."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *tasks)
 
 
 def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), theta0: Array | None = None,
@@ -436,7 +450,7 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
     squares whose Jacobian is badly conditioned (``cond(JᵀJ)`` ≈ 1e8–1e10 near the solution:
     the backbone's stiff axial mode against the slow swing), so Adam then creeps; LM's
     Gauss–Newton steps (``J`` by forward mode, 2K tangents) finish in a few tens of steps
-    instead.
+    instead. This is ``optimise_batch`` of one task.
 
     Args:
         p: model parameters.
@@ -448,62 +462,84 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
     Returns:
         The best iterate (the first successful one, else the lowest loss).
     """
-    steps = _steps(float(task.duration), cfg.dt)
+    return optimise_batch(p, [task], cfg, None if theta0 is None else np.asarray(theta0, float)[None], quiet)[0]
+
+
+def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingConfig(),
+                   theta0: Array | None = None, quiet: bool = True) -> list[CrossingResult]:
+    """``optimise`` for tasks of one step count, vmapped (at most ``LANES`` tasks per call).
+
+    Each task runs as it would alone (its own Adam state, its own Levenberg–Marquardt damping)
+    and stops at its own first success.
+
+    Args:
+        p: model parameters.
+        tasks: the tasks; their durations must give the same number of steps at ``cfg.dt``.
+        cfg: settings.
+        theta0: first guesses, f64[B, 2, K]; default ``initial_theta`` of each task.
+        quiet: no progress bar.
+
+    Returns:
+        One ``CrossingResult`` per task, each with the batch's wall time.
+
+    Raises:
+        ValueError: for tasks of different step counts.
+    """
+    counts = {_steps(float(t.duration), cfg.dt) for t in tasks}
+    if len(counts) != 1:
+        raise ValueError(f"optimise_batch takes tasks of one step count at dt = {cfg.dt:g} s, got {sorted(counts)}")
+    steps, b = counts.pop(), len(tasks)
     opt, step, res_fn, jac_fn = _compiled(p, cfg, steps)
-    theta = initial_theta(p, task, cfg) if theta0 is None else jnp.asarray(theta0, float)
-    state = opt.init(theta)
-    hist = {"loss": [], "settle": [], "overshoot": []}
+    batch = stack(tasks)
+    theta = (np.stack([np.asarray(initial_theta(p, t, cfg)) for t in tasks]) if theta0 is None
+             else np.asarray(theta0, float))
+    hist = [{"loss": [], "settle": [], "overshoot": []} for _ in range(b)]
 
-    def record(val, aux):
-        for k, v in (("loss", val), ("settle", aux.settle), ("overshoot", aux.overshoot)):
-            hist[k].append(float(v))
+    def record(ks, val, aux):
+        for m, k in enumerate(ks):
+            for name, v in (("loss", val), ("settle", aux.settle), ("overshoot", aux.overshoot)):
+                hist[k][name].append(float(v[m]))
 
-    best = (np.inf, theta)
     bar = Progress(cfg.max_iter, "crossing (input space)", " it", quiet=quiet)
+
+    def progress(succ, lm=""):
+        last = min(h["loss"][-1] for h in hist)
+        bar.update(1, (f"loss {last:.3g}{lm}" if b == 1 else f"{int(succ.sum())}/{b} at goal, best loss {last:.3g}{lm}"))
+
+    def adam_step(ks, th, st):
+        def call(idx, t, s):
+            new, new_s, val, aux = step(jnp.asarray(t), s, _lanes.take(batch, idx))
+            return new, new_s, val, aux.success, aux
+        return _lanes.map_chunks(call, ks, b, LANES, th, st)
+
     t0 = time.perf_counter()
-    success, it = False, 0
     adam_iter = min(cfg.adam_iter, cfg.max_iter)
-    for it in range(adam_iter + 1):
-        new, new_state, val, aux = step(theta, state, task)
-        val = float(val)
-        record(val, aux)
-        if np.isfinite(val) and val < best[0]:
-            best = (val, theta)
-        if bool(aux.success):
-            best, success = (val, theta), True
-            break
-        if it == adam_iter:
-            break
-        theta, state = new, new_state
-        bar.update(1, f"loss {val:.3g}")
-    adam_steps = it
-    if not success and cfg.max_iter > adam_steps:
-        # Levenberg–Marquardt from the best Adam iterate, on r(θ) with loss = |r|².
-        x = jnp.asarray(best[1])
-        jac, (r, aux) = jac_fn(x, task)
-        f, lam = float(r @ r), _lm.LAMBDA0
-        while it < cfg.max_iter and lam <= _lm.LAMBDA_MAX and np.isfinite(f):
-            dx = _lm.step(np.asarray(jac).reshape(r.shape[0], -1), np.asarray(r), lam).reshape(x.shape)
-            if not np.isfinite(dx).all():  # the Jacobian overflowed (a diverged rollout): stalled
-                break
-            r_new, aux_new = res_fn(x + dx, task)
-            f_new = float(r_new @ r_new)
-            it += 1
-            record(f_new, aux_new)
-            bar.update(1, f"loss {min(f, f_new):.3g} (LM)")
-            if np.isfinite(f_new) and f_new < f:
-                x, f, lam = x + dx, f_new, _lm.accepted(lam)
-                best = (f, x)
-                if bool(aux_new.success):
-                    success = True
-                    break
-                jac, (r, aux) = jac_fn(x, task)
-            else:
-                lam = _lm.rejected(lam)
+    theta, success, iters, best, _ = _lanes.descend(
+        theta, jax.vmap(opt.init)(jnp.asarray(theta)), np.ones(b, bool), adam_step, adam_iter,
+        lambda ks, it, val, aux: record(ks, val, aux), lambda it, succ: it < adam_iter and progress(succ))
+    adam_steps = iters.copy()
+    theta = np.where(success[:, None, None], theta, best)  # LM from each failed task's best Adam iterate
+    if not success.all() and cfg.max_iter > adam_iter:
+        def jacobian(ks, th):
+            j, (r, _) = _lanes.map_chunks(lambda idx, t: jac_fn(jnp.asarray(t), _lanes.take(batch, idx)),
+                                          ks, b, LANES, th)
+            return j, r
+
+        def evaluate(ks, th):
+            r, aux = _lanes.map_chunks(lambda idx, t: res_fn(jnp.asarray(t), _lanes.take(batch, idx)),
+                                       ks, b, LANES, th)
+            return np.array([rm @ rm for rm in r]), aux.success, aux
+
+        theta, lm_ok, lm_stop = _lm.run(theta, ~success, jacobian, evaluate, adam_iter, cfg.max_iter,
+                                        lambda ks, it, acc, val, aux: record(ks, val, aux),
+                                        lambda it, succ: progress(success | succ, " (LM)"))
+        iters = np.where(success, iters, lm_stop)
+        success = success | lm_ok
     bar.update(cfg.max_iter - bar.done)
     bar.close()
-    return CrossingResult(np.asarray(best[1]), success, it, adam_steps, {k: np.asarray(v) for k, v in hist.items()},
-                          time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    return [CrossingResult(theta[k], bool(success[k]), int(iters[k]), int(adam_steps[k]),
+                           {n: np.asarray(v) for n, v in hist[k].items()}, wall) for k in range(b)]
 
 
 RESTART_W_END = 0.1
@@ -569,6 +605,21 @@ def goal_met(path: InputPath) -> tuple[bool, str]:
     return ok, f"arrives at q_end at rest: {ok}"
 
 
+def task_of(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+            b: float, duration: float, center: float = 0.0) -> Task:
+    """The input-space ``Task`` of a workspace move (arguments as ``input_task``).
+
+    Raises:
+        planning.PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
+    """
+    if profile == "quintic":
+        return make_task(p, planning.nearest_equilibrium(ws_q, ws_stable, a),
+                         planning.nearest_equilibrium(ws_q, ws_stable, b), duration)
+    if profile == "sine":
+        return sine_task(p, ws_q, ws_u, ws_stable, a, b, center, duration)
+    raise planning.PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
+
+
 def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
                b: float, duration: float, center: float = 0.0, cfg: CrossingConfig = CrossingConfig(),
                dt: float = simulate.DEFAULT_DT, quiet: bool = True) -> planning.TaskResult:
@@ -593,26 +644,70 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     Raises:
         planning.PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
     """
-    if profile == "quintic":
-        task = make_task(p, planning.nearest_equilibrium(ws_q, ws_stable, a),
-                         planning.nearest_equilibrium(ws_q, ws_stable, b), duration)
-    elif profile == "sine":
-        task = sine_task(p, ws_q, ws_u, ws_stable, a, b, center, duration)
-    else:
-        raise planning.PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
-    tried, iterations, wall = restarts(task, cfg), 0, 0.0
-    for n, c in enumerate(tried):
-        r = optimise(p, task, c, quiet=quiet)
-        iterations, wall = iterations + r.iterations, wall + r.wall_time_s
-        if n == 0 or r.success:
-            res, cfg = r, c
-        if r.success:
-            break
+    task = task_of(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
+    return _solve(p, [task], [cfg], dt, quiet)[0]
+
+
+def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, tasks: list[tuple],
+                cfgs: list[CrossingConfig], dt: float = simulate.DEFAULT_DT,
+                quiet: bool = True) -> list[planning.TaskResult]:
+    """``input_task`` for many tasks: the tasks of one kind, config and step count are optimised together
+    (``optimise_batch``), restarts included.
+
+    Args:
+        p, ws_q, ws_u, ws_stable, dt, quiet: as ``input_task``.
+        tasks: ``(profile, a, b, duration, center)`` per task, as ``input_task``'s arguments.
+        cfgs: the settings of each task.
+
+    Returns:
+        One ``planning.TaskResult`` per task, as ``input_task``'s; ``wall_time_s`` is that of the
+        batches the task ran in.
+
+    Raises:
+        planning.PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
+            task before anything runs).
+    """
+    built = []
+    for i, t in enumerate(tasks):
+        try:
+            built.append(task_of(p, ws_q, ws_u, ws_stable, *t))
+        except planning.PlanningError as exc:
+            raise planning.PlanningError(f"task {i}: {exc}") from None
+    return _solve(p, built, list(cfgs), dt, quiet)
+
+
+def _solve(p: Params, tasks: list[Task], cfgs: list[CrossingConfig], dt: float,
+           quiet: bool) -> list[planning.TaskResult]:
+    """Optimise the tasks in groups of one (kind, config, step count), each group through its restart
+    chain, then re-plan each at dt and track it."""
+    groups: dict = {}
+    for i, (t, c) in enumerate(zip(tasks, cfgs)):
+        groups.setdefault((int(t.kind), c, _steps(float(t.duration), c.dt)), []).append(i)
+    chosen: list = [None] * len(tasks)
+    iterations, wall = np.zeros(len(tasks), int), np.zeros(len(tasks))
+    for (_, cfg, _), members in groups.items():
+        pending = members
+        for n, c in enumerate(restarts(tasks[members[0]], cfg)):
+            out = optimise_batch(p, [tasks[i] for i in pending], c, quiet=quiet)
+            for i, r in zip(pending, out):
+                iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+                if n == 0 or r.success:
+                    chosen[i] = (r, c)
+            pending = [i for i, r in zip(pending, out) if not r.success]
+            if not pending:
+                break
+    return [_input_result(p, t, res, c, int(n), float(w), dt)
+            for t, (res, c), n, w in zip(tasks, chosen, iterations, wall)]
+
+
+def _input_result(p: Params, task: Task, res: CrossingResult, cfg: CrossingConfig, iterations: int,
+                  wall_s: float, dt: float) -> planning.TaskResult:
+    """The ``TaskResult`` of an optimised task: re-planned at dt, checked and tracked."""
     pl = plan(p, task, res.theta, cfg, dt)
     rep = planning.feasibility(p, pl)
     cl, emax, erms, u_ok = planning.track(p, pl, dt)
     end = np.asarray(end_error(task, pl.q[-1], pl.qd[-1]))
     track_deg = (float(np.degrees(np.abs(np.asarray(pl.q[:, 2] - alpha_reference(task, pl.t))).max()))
-                 if profile == "sine" else float("nan"))
-    return planning.TaskResult(pl, rep, planning.NO_HUMP, iterations, wall, "input",
+                 if int(task.kind) == TRACK_SINE else float("nan"))
+    return planning.TaskResult(pl, rep, planning.NO_HUMP, iterations, wall_s, "input",
                                InputPath(res.theta, task, cfg, end, track_deg), cl, emax, erms, u_ok, res.history)

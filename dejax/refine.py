@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import _lm, control, planning, simulate
+from . import _lanes, _lm, control, planning, simulate
 from ._progress import Progress
 from .model import Array, Params
 
@@ -277,23 +277,6 @@ Jacobian gains less from lanes and then loses: 238 ms a task with 1 lane, 94 wit
 130 with 32 (same measurement as ``STEP_LANES``)."""
 
 
-def _bucket(k: int, b: int) -> int:
-    """Lanes to run for k active tasks of b: the next power of two (at most b), so few shapes compile."""
-    return min(b, 1 << max(k - 1, 0).bit_length())
-
-
-def _take(tree, idx):
-    return jax.tree_util.tree_map(lambda x: x[idx], tree)
-
-
-def _chunks(active: np.ndarray, b: int, lanes: int):
-    """The active task indices in calls of at most ``lanes``, each padded to a bucket:
-    yields ``(tasks, padded indices)``."""
-    for part in np.array_split(active, -(-len(active) // lanes)):
-        k = len(part)
-        yield part, np.concatenate([part, np.full(_bucket(k, min(b, lanes)) - k, part[0])])
-
-
 def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
                  theta0: Array | None = None, quiet: bool = True) -> RefineResult:
     """Refine a batch of tasks with vmapped, jitted steps (at most ``STEP_LANES`` tasks per Adam
@@ -316,43 +299,39 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     b = int(specs.duration.shape[0])
     steps = _steps(float(jnp.max(specs.duration)), cfg.dt)
     opt, step = compiled_step(p, cfg, steps)
-    theta = jnp.zeros((b, cfg.basis)) if theta0 is None else jnp.asarray(theta0, float)
-    state = jax.vmap(opt.init)(theta)
+    check = compiled_check(p, cfg, steps)
+    theta = np.zeros((b, cfg.basis)) if theta0 is None else np.array(theta0, float)
     iters = np.full(b, cfg.max_iter)
     loss_h = np.full((b, cfg.max_iter + 1), np.nan)
     viol_h = np.full((b, cfg.max_iter + 1), np.nan)
     bar = Progress(cfg.max_iter + 1, "refine", unit="it", quiet=quiet)
     t0 = time.perf_counter()
     # Iteration 0 is a forward-only look: tasks already feasible never pay for a gradient.
-    val, aux = compiled_check(p, cfg, steps)(theta, specs)
+    val, aux = check(jnp.asarray(theta), specs)
     loss_h[:, 0], viol_h[:, 0] = np.asarray(val), np.asarray(aux.plan_violation)
     done = np.asarray(aux.success).copy()
     iters[done] = 0
+
+    def adam_step(ks, th, st):  # the step evaluates θ_it; a task that succeeds there is not moved
+        def call(idx, t, s):
+            th_new, st_new, v, a, _ = step(jnp.asarray(t), s, _lanes.take(specs, idx), jnp.zeros(len(idx), bool))
+            return th_new, st_new, v, a.success, a
+        return _lanes.map_chunks(call, ks, b, STEP_LANES, th, st)
+
+    def record(ks, it, v, a):
+        loss_h[ks, it], viol_h[ks, it] = v, a.plan_violation
+
+    def progress(it, succ):
+        bar.update(1, f"{int((done | succ).sum())}/{b} feasible")
+
     adam_iter = min(cfg.adam_iter, cfg.max_iter)
-    best, best_val = np.asarray(theta).copy(), np.where(np.isfinite(np.asarray(val)), np.asarray(val), np.inf)
-    for it in range(adam_iter + 1):
-        bar.update(1, f"{int(done.sum())}/{b} feasible")
-        if done.all():
-            break
-        # The step evaluates the loss at θ_it and moves to θ_it+1 (a task that succeeds at θ_it
-        # is not moved). Only the active tasks run.
-        for active, idx in _chunks(np.nonzero(~done)[0], b, STEP_LANES):
-            k = len(active)
-            th, st, val, aux, _ = step(theta[idx], _take(state, idx), _take(specs, idx),
-                                       jnp.zeros(len(idx), bool))
-            loss_h[active, it], viol_h[active, it] = np.asarray(val)[:k], np.asarray(aux.plan_violation)[:k]
-            succ = np.asarray(aux.success)[:k]
-            iters[active[succ]] = it
-            done[active[succ]] = True
-            better = np.asarray(val)[:k] < best_val[active]
-            best_val[active[better]] = np.asarray(val)[:k][better]
-            best[active[better]] = np.asarray(theta)[active[better]]
-            if it < adam_iter:  # the last iterate is the one evaluated, not one more step
-                theta = theta.at[active].set(th[:k])
-                state = jax.tree_util.tree_map(lambda x, n: x.at[active].set(n[:k]), state, st)
+    theta, succ, stop, best, _ = _lanes.descend(theta, jax.vmap(opt.init)(jnp.asarray(theta)), ~done, adam_step,
+                                                adam_iter, record, progress)
+    iters[succ] = stop[succ]
+    done |= succ
     if not done.all() and cfg.max_iter > adam_iter:
         # LM from each unfinished task's best iterate so far (Adam's loss need not fall monotonically).
-        start = np.where(done[:, None], np.asarray(theta), best)
+        start = np.where(done[:, None], theta, best)
         theta = _levenberg_marquardt(p, specs, cfg, steps, start, done, iters, loss_h, viol_h, adam_iter, bar)
     bar.update(cfg.max_iter + 1 - bar.done, f"{int(done.sum())}/{b} feasible")  # the bar ends full
     bar.close()
@@ -360,49 +339,32 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
 
 
 def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_h, it0, bar) -> np.ndarray:
-    """LM trial steps ``it0 + 1 … max_iter`` for the tasks not ``done`` (updated in place, as are
-    ``iters`` and the histories); each task keeps its own damping and Jacobian. Returns θ."""
+    """LM trial steps ``it0 + 1 … max_iter`` (``_lm.run``) for the tasks not ``done``, ``LM_LANES`` per
+    call (``done``, ``iters`` and the histories are updated in place). Returns θ."""
     b = len(done)
     res_fn = compiled_jacobian(p, cfg, steps)
     check = compiled_check(p, cfg, steps)
-    lam = np.full(b, _lm.LAMBDA0)
-    jac: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}  # task → (J, r, |r|²) at its θ
-    stalled = np.zeros(b, bool)
-    for it in range(it0 + 1, cfg.max_iter + 1):
-        live = np.nonzero(~done & ~stalled)[0]
-        if not len(live):
-            break
-        need = np.array([k for k in live if k not in jac], int)
-        if len(need):
-            for part, idx in _chunks(need, b, LM_LANES):
-                j, (r, _) = res_fn(jnp.asarray(theta[idx]), _take(specs, idx))
-                j, r = np.asarray(j), np.asarray(r)
-                for n, k in enumerate(part):
-                    jac[k] = (j[n], r[n], float(r[n] @ r[n]))
-        trial = theta.copy()
-        for k in live:
-            dx = _lm.step(jac[k][0], jac[k][1], lam[k])
-            stalled[k] = not np.isfinite(dx).all()  # the Jacobian overflowed: no step will come
-            trial[k] = theta[k] + np.nan_to_num(dx)
-        live = live[~stalled[live]]
-        if not len(live):
-            break
-        for part, idx in _chunks(live, b, LM_LANES):
-            val, aux = check(jnp.asarray(trial[idx]), _take(specs, idx))
-            val, n = np.asarray(val), len(part)
-            succ, viol = np.asarray(aux.success)[:n], np.asarray(aux.plan_violation)[:n]
-            for m, k in enumerate(part):
-                if np.isfinite(val[m]) and val[m] < jac[k][2]:  # accepted
-                    theta[k], lam[k] = trial[k], _lm.accepted(lam[k])
-                    del jac[k]
-                    loss_h[k, it], viol_h[k, it] = val[m], viol[m]
-                    if succ[m]:
-                        done[k], iters[k] = True, it
-                else:  # rejected: more damping, same Jacobian
-                    lam[k] = _lm.rejected(lam[k])
-                    stalled[k] = lam[k] > _lm.LAMBDA_MAX
-                    loss_h[k, it], viol_h[k, it] = loss_h[k, it - 1], viol_h[k, it - 1]
-        bar.update(1, f"{int(done.sum())}/{b} feasible (LM)")
+
+    def jacobian(ks, th):
+        j, (r, _) = _lanes.map_chunks(lambda idx, t: res_fn(jnp.asarray(t), _lanes.take(specs, idx)),
+                                      ks, b, LM_LANES, th)
+        return j, r
+
+    def evaluate(ks, th):
+        val, aux = _lanes.map_chunks(lambda idx, t: check(jnp.asarray(t), _lanes.take(specs, idx)),
+                                     ks, b, LM_LANES, th)
+        return val, aux.success, aux
+
+    def record(ks, it, acc, val, aux):  # a rejected trial leaves the task where it was
+        loss_h[ks, it] = np.where(acc, val, loss_h[ks, it - 1])
+        viol_h[ks, it] = np.where(acc, aux.plan_violation, viol_h[ks, it - 1])
+
+    def progress(it, succ):
+        bar.update(1, f"{int((done | succ).sum())}/{b} feasible (LM)")
+
+    theta, succ, stop = _lm.run(theta, ~done, jacobian, evaluate, it0, cfg.max_iter, record, progress)
+    iters[succ] = stop[succ]
+    done |= succ
     return theta
 
 
@@ -483,12 +445,19 @@ def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
         A ``planning.TaskResult`` whose ``parametrization`` says which planner made it (``"band"``
         or ``"input"``).
     """
-    cfg = cfg if cfg is not None else batch_config([(profile, a, b, duration, center)])
-    in_input_space = _input_planner(p, ws_q, ws_u, ws_stable, (profile, a, b, duration, center), input_cfg, quiet)
+    from . import crossing
+
+    task = (profile, a, b, duration, center)
+    cfg = cfg if cfg is not None else batch_config([task])
+    input_cfg = input_cfg if input_cfg is not None else input_config(task)
+
+    def in_input_space():
+        return crossing.input_task(p, ws_q, ws_u, ws_stable, *task, input_cfg, quiet=quiet)
+
     if crosses_straight_pose(profile, a, b, center):
         return in_input_space()
-    band = refine_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, cfg, quiet=quiet)
-    return _or_input_space(band, in_input_space, cfg.track_tol)
+    band = refine_task(p, ws_q, ws_u, ws_stable, *task, cfg, quiet=quiet)
+    return band if succeeded(band, cfg.track_tol) else _fallback(band, in_input_space(), cfg.track_tol)
 
 
 def input_config(task: tuple, **overrides):
@@ -500,24 +469,9 @@ def input_config(task: tuple, **overrides):
     return crossing.default_config(profile, a if profile == "sine" else 0.0, duration)._replace(**overrides)
 
 
-def _input_planner(p, ws_q, ws_u, ws_stable, task: tuple, input_cfg=None, quiet: bool = True, **overrides):
-    """A thunk that plans ``task = (profile, a, b, duration, center)`` in input space
-    (``crossing.input_task``), with ``input_cfg`` (default ``input_config(task, **overrides)``)."""
-    from . import crossing
-
-    profile, a, b, duration, center = task
-    if input_cfg is None:
-        input_cfg = input_config(task, **overrides)
-    return lambda: crossing.input_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center, input_cfg,
-                                       quiet=quiet)
-
-
-def _or_input_space(band: planning.TaskResult, in_input_space, track_tol: float) -> planning.TaskResult:
-    """``band`` if it ``succeeded``; else the input-space result ``in_input_space()`` if that succeeds, else
-    ``band``; after a fallback, ``wall_time_s`` counts both."""
-    if succeeded(band, track_tol):
-        return band
-    other = in_input_space()
+def _fallback(band: planning.TaskResult, other: planning.TaskResult, track_tol: float) -> planning.TaskResult:
+    """After a band result that did not ``succeeded``: the input-space result ``other`` if it succeeds, else
+    ``band``, with ``wall_time_s`` counting both."""
     chosen = other if succeeded(other, track_tol) else band
     return chosen._replace(wall_time_s=band.wall_time_s + other.wall_time_s)
 
@@ -573,9 +527,9 @@ def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     """``auto_task`` for many tasks (``dejax plan --batch``), with the band tasks refined together.
 
     Every task not across the straight pose is band-refined in one ``band_batch`` (vmapped, jitted
-    steps); the ones across it, and the band tasks that do not ``succeeded``, are then planned one
-    after the other in input space (``crossing.input_task`` with ``crossing.default_config``), as
-    ``auto_task`` does.
+    steps); the ones across it, and the band tasks that do not ``succeeded``, are then planned in
+    input space as ``auto_task`` does (``crossing.default_config``), those of one kind, config and
+    step count together (``crossing.input_batch``).
 
     Args:
         p, ws_q, ws_u, ws_stable: as ``auto_task``.
@@ -586,7 +540,8 @@ def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
 
     Returns:
         One ``planning.TaskResult`` per task. A band result's ``wall_time_s`` is the whole batch's
-        refinement; a fallback's adds its own input-space planning.
+        refinement; an input-space result's is that of the input-space batches it ran in (a
+        fallback's adds the band batch's).
 
     Raises:
         planning.PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
@@ -601,7 +556,12 @@ def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     if band_idx:
         for i, r in zip(band_idx, band_batch(p, [specs[i] for i in band_idx], cfg, quiet)):
             results[i] = r
-    for i, task in enumerate(tasks):
-        in_input_space = _input_planner(p, ws_q, ws_u, ws_stable, task, quiet=quiet, **iters)
-        results[i] = in_input_space() if cross[i] else _or_input_space(results[i], in_input_space, cfg.track_tol)
+    need = [i for i, c in enumerate(cross) if c or not succeeded(results[i], cfg.track_tol)]
+    if need:
+        from . import crossing
+
+        others = crossing.input_batch(p, ws_q, ws_u, ws_stable, [tasks[i] for i in need],
+                                      [input_config(tasks[i], **iters) for i in need], quiet=quiet)
+        for i, other in zip(need, others):
+            results[i] = other if cross[i] else _fallback(results[i], other, cfg.track_tol)
     return results

@@ -14,6 +14,13 @@ keeps α within the config's tolerance of the requested sinusoid
     python scripts/bench_crossing.py --workspace W.h5 [--suite data/bench_refine.json] [--out data/bench_crossing]
 
 W.h5 must be the workspace bench_refine used (``dejax reproduce``'s).
+
+``--phase batch`` instead times batched input-space planning against sequential
+(``crossing.optimise_batch``, ``crossing.input_batch``) on seeded 2 s cross
+quintics between random stable equilibria of the two sides: one Adam step and
+one Levenberg–Marquardt Jacobian per lane count (medians of 3), and whole
+``input_batch`` runs against ``input_task`` one task after the other
+(``--whole`` tasks; written to ``OUT_batch.txt``).
 """
 
 from __future__ import annotations
@@ -21,10 +28,14 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import dejax
+from _bench import median_time
 from dejax import crossing, io
 
 THRESHOLD = 1e-4
@@ -37,15 +48,71 @@ def parse(task: str) -> tuple[str, float, float, float, float]:
     return kind, float(a), float(b), float(T.split("=")[1]), float(c.split("=")[1])
 
 
+def batch_phase(p, ws, lanes: list[int], whole: int, out: pathlib.Path) -> None:
+    """Batched input-space planning against one task at a time (module docstring)."""
+    rng = np.random.default_rng(20261216)
+    q, st = ws["q"], ws["stable"]
+    deg = np.degrees(q[:, 2])
+    left, right = deg[st & (deg < -10)], deg[st & (deg > 10)]
+    n = max(max(lanes), whole)
+    moves = [("quintic", np.radians(float(rng.choice(left))), np.radians(float(rng.choice(right))), 2.0, 0.0)
+             for _ in range(n)]
+    cfg = crossing.default_config("quintic", 0.0, 2.0)
+    tasks = [crossing.task_of(p, ws["q"], ws["u"], ws["stable"], *m) for m in moves]
+    steps = crossing._steps(2.0, cfg.dt)
+    opt, step, _, jac = crossing._compiled(p, cfg, steps)
+    lines = [f"dejax bench_crossing, batched against sequential: 2 s cross quintics ({steps} RK4 steps of "
+             f"{cfg.dt:g} s, K = {cfg.basis} bumps per input); medians of 3",
+             f"{'lanes':>5s} {'Adam step s':>12s} {'per task ms':>12s} {'speed-up':>9s} {'LM Jacobian s':>14s} "
+             f"{'per task ms':>12s} {'speed-up':>9s}"]
+    base = None
+    for k in lanes:
+        batch = crossing.stack(tasks[:k])
+        th = jnp.stack([crossing.initial_theta(p, t, cfg) for t in tasks[:k]])
+        state = jax.vmap(opt.init)(th)
+        ts = []
+        for fn in (lambda: step(th, state, batch)[2], lambda: jac(th, batch)[0]):
+            jax.block_until_ready(fn())  # compile
+            ts.append(median_time(fn, 3))
+        base = base or ts
+        lines.append(f"{k:5d} {ts[0]:12.3f} {1e3 * ts[0] / k:12.1f} {base[0] * k / ts[0]:8.1f}x {ts[1]:14.3f} "
+                     f"{1e3 * ts[1] / k:12.1f} {base[1] * k / ts[1]:8.1f}x")
+        print(lines[-1], flush=True)
+    if whole:
+        wsa = (ws["q"], ws["u"], ws["stable"])
+        t0 = time.perf_counter()
+        rb = crossing.input_batch(p, *wsa, moves[:whole], [cfg] * whole)
+        t_batch = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rs = [crossing.input_task(p, *wsa, *m, cfg) for m in moves[:whole]]
+        t_seq = time.perf_counter() - t0
+        same = max(float(np.abs(a.path.theta - b.path.theta).max()) for a, b in zip(rb, rs))
+        ok = [crossing.goal_met(r.path)[0] and bool(r.report.feasible) for r in rb]
+        lines.append(f"whole input_batch of {whole} tasks {t_batch:.1f} s, input_task one after the other "
+                     f"{t_seq:.1f} s: {t_seq / t_batch:.1f}x (one run each, compiling included in both; "
+                     f"{sum(ok)}/{whole} feasible at their goal; steps {[r.iterations for r in rb]}; "
+                     f"max |theta_batch - theta_single| = {same:.1e})")
+        print(lines[-1], flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pathlib.Path(str(out) + "_batch.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", required=True)
     ap.add_argument("--suite", default="data/bench_refine.json")
     ap.add_argument("--out", default="data/bench_crossing")
+    ap.add_argument("--phase", choices=("suite", "batch"), default="suite")
+    ap.add_argument("--lanes", default="1,2,4,8", help="lane counts of --phase batch")
+    ap.add_argument("--whole", type=int, default=4, help="tasks of --phase batch's whole runs (0: none)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
     p = dejax.Params()
     ws = io.read_workspace(args.workspace, expect_params=p)
+    if args.phase == "batch":
+        batch_phase(p, ws, [int(x) for x in args.lanes.split(",")], args.whole, pathlib.Path(args.out))
+        return
     rows = [r for r in json.loads(pathlib.Path(args.suite).read_text())
             if not r["random_ok"] and not r["gradient_ok"]]
     lines = [f"dejax bench_crossing: the {len(rows)} tasks of {args.suite} that neither the random retry nor "

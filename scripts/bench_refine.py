@@ -29,7 +29,7 @@ import numpy as np
 
 import dejax
 from _bench import median_time
-from dejax import crossing, io, planning, refine, workspace
+from dejax import _lanes, crossing, io, planning, refine, workspace
 
 TRACK_TOL = 1e-4
 RETRY_MAX_ITER = 50  # the CLI default of --method random
@@ -134,8 +134,9 @@ def figure(rows, classes, path):
     a2.set_xlabel("random retry wall time [s]")
     a2.set_ylabel("gradient (auto_task) wall time [s]")
     a2.legend(fontsize=8)
-    fig.suptitle("bench_refine: random hump retry (band) against gradient planning (refine.auto_task: band "
-                 "refinement, input space across the middle or where it fails)", fontsize=10)
+    fig.suptitle("bench_refine: the random hump retry (paper's and band parametrizations) against gradient "
+                 "planning\n(refine.auto_task: band refinement, input space across the middle or where it fails)",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -161,7 +162,6 @@ def batch_phase(p, ws, n, cfg, out):
     ones = [refine.stack([s]) for s in singles]
     steps = refine._steps(0.5, cfg.dt)
     check = refine.compiled_check(p, cfg, steps)
-    assert n % refine.STEP_LANES == 0, "use a batch size divisible by refine.STEP_LANES"
     opt, step = refine.compiled_step(p, cfg, steps)
     th = jnp.full((n, cfg.basis), 1.0)  # a non-zero correction: a real gradient step
     stt = jax.vmap(opt.init)(th)
@@ -179,10 +179,9 @@ def batch_phase(p, ws, n, cfg, out):
     res = {}
     lanes = refine.STEP_LANES
 
-    def chunked_step():  # as refine_batch runs it: STEP_LANES tasks per call
-        return [jax.block_until_ready(step(th[i:i + lanes], refine._take(stt, slice(i, i + lanes)),
-                                           refine._take(bspecs, slice(i, i + lanes)), live[i:i + lanes])[0])
-                for i in range(0, n, lanes)]
+    def chunked_step():  # as refine_batch runs it: STEP_LANES tasks per call, the rest padded to a bucket
+        return [jax.block_until_ready(step(th[idx], _lanes.take(stt, idx), _lanes.take(bspecs, idx), live[idx])[0])
+                for _, idx in _lanes.chunks(np.arange(n), n, lanes)]
 
     for name, fb, fs in (("check", lambda: check(th, bspecs), seq_check),
                          ("step", chunked_step, seq_step)):
@@ -220,7 +219,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", help="workspace file (default: build the 200 x 200 x 400 one)")
     ap.add_argument("--out", default="data/bench_refine", help="output stem for the table and figure")
-    ap.add_argument("--batch", type=int, default=96, help="tasks in the batched-vs-sequential run")
+    ap.add_argument("--batch", type=int, default=100, help="tasks in the batched-vs-sequential run")
     ap.add_argument("--phase", choices=("all", "suite", "batch"), default="all",
                     help="run the task suite, the batched-vs-sequential run, or both (default)")
     args = ap.parse_args()

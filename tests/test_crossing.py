@@ -149,6 +149,27 @@ def test_levenberg_marquardt_recovers_a_perturbed_solution(params, fig4):
     assert res.history["loss"][-1] < res.history["loss"][0]
 
 
+def test_batch_equals_per_task(params, fig4):
+    # optimise_batch of two tasks (vmapped, their own Adam states and LM dampings; they stop at
+    # different steps) against optimise of each alone: θ to 1e-9, the same steps, histories and
+    # success. Short runs (3 Adam steps, then LM, 12 steps in all) from two perturbed solutions.
+    task, theta = fig4
+    cfg = crossing.CrossingConfig(adam_iter=3, max_iter=12)
+    starts = np.stack([np.asarray(theta.at[0].add(0.05)), np.asarray(theta.at[1].add(-0.03))])
+    batch = crossing.optimise_batch(params, [task, task], cfg, theta0=starts)
+    for start, b in zip(starts, batch):
+        one = crossing.optimise(params, task, cfg, theta0=start)
+        assert np.abs(b.theta - one.theta).max() <= 1e-9 * np.abs(one.theta).max()
+        assert (b.success, b.iterations, b.adam_iterations) == (one.success, one.iterations, one.adam_iterations)
+        assert np.allclose(b.history["loss"], one.history["loss"], rtol=1e-9, atol=0)
+    # what the comparison covers: one task stops at its success in LM (step 4 when this was
+    # written), the other runs on to max_iter without success
+    assert batch[0].success and not batch[1].success and 3 < batch[0].iterations < batch[1].iterations == 12
+    assert batch[0].history["loss"][-1] < batch[0].history["loss"][0]
+    with pytest.raises(ValueError, match="one step count"):
+        crossing.optimise_batch(params, [task, task._replace(duration=jnp.asarray(1.0))], cfg)
+
+
 def test_residuals_are_the_loss_and_the_sine_term(params, fig4):
     # loss = |residuals|² exactly; on a TRACK_SINE task the only state term is (α − α_ref)/0.1°,
     # checked against a rollout and the sine evaluated here.
@@ -191,7 +212,7 @@ def test_terminal_term_is_the_scaled_final_state_error(params, fig4):
 
 def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, monkeypatch):
     # crossing.restarts: rest to rest, the config, then with w_end = 0.1, then with twice the bumps
-    # and steps; a sine, the config alone. input_task, with optimise replaced by a stand-in that
+    # and steps; a sine, the config alone. input_task, with optimise_batch replaced by a stand-in that
     # succeeds only with w_end > 0 (and returns the stored Fig. 4 solution): the second run's plan and
     # config are kept, the third never runs, iterations and wall times add up, and the plan arrives.
     task, theta = fig4
@@ -204,12 +225,12 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
     assert crossing.restarts(sine, cfg) == [cfg]
     seen = []
 
-    def fake_optimise(p, t, c, quiet=True):
+    def fake_optimise_batch(p, ts, c, quiet=True):
         seen.append(c.w_end)
-        return crossing.CrossingResult(np.asarray(theta) * (c.w_end > 0), c.w_end > 0, 7, 5,
-                                       {"loss": np.array([c.w_end])}, 2.0)
+        return [crossing.CrossingResult(np.asarray(theta) * (c.w_end > 0), c.w_end > 0, 7, 5,
+                                        {"loss": np.array([c.w_end])}, 2.0) for _ in ts]
 
-    monkeypatch.setattr(crossing, "optimise", fake_optimise)
+    monkeypatch.setattr(crossing, "optimise_batch", fake_optimise_batch)
     ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
     r = crossing.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
                             float(task.q_end[2]), 2.0, cfg=cfg)

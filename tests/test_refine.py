@@ -184,8 +184,8 @@ def test_auto_task_picks_the_planner(params, monkeypatch):
 def test_auto_batch_routes_like_auto_task(params, monkeypatch):
     # refine.auto_batch with stand-ins for the band batch and the input-space planner: the tasks
     # across the straight pose skip the band batch and go to input space; the others are refined in
-    # one band_batch call; a band failure falls back to input space, kept only if it succeeds, with
-    # both wall times.
+    # one band_batch call; a band failure falls back to input space (the crossings and the
+    # fallbacks in one input_batch call), kept only if it succeeds, with both wall times.
     from conftest import stand_in_result as fake
     from dejax import crossing
 
@@ -198,10 +198,10 @@ def test_auto_batch_routes_like_auto_task(params, monkeypatch):
     monkeypatch.setattr(refine, "task_specs", lambda p, q, u, s, ts: [t[2] for t in ts])  # spec := b
     monkeypatch.setattr(refine, "band_batch", lambda p, specs, cfg, quiet: batches.append(specs)
                         or [fake("band", band_ok[b], 1.0) for b in specs])
-    monkeypatch.setattr(crossing, "input_task", lambda p, q, u, s, prof, a, b, *rest, **k: inputs.append(b)
-                        or fake("input", input_ok[b], 10.0))
+    monkeypatch.setattr(crossing, "input_batch", lambda p, q, u, s, ts, cfgs, **k: inputs.append([t[2] for t in ts])
+                        or [fake("input", input_ok[t[2]], 10.0) for t in ts])
     monkeypatch.setattr(crossing, "goal_met", lambda path: (True, ""))
     rs = refine.auto_batch(params, None, None, None, tasks)
-    assert batches == [[-0.1, 0.3, 1.0]] and inputs == [0.2, 0.3, 1.0]
+    assert batches == [[-0.1, 0.3, 1.0]] and inputs == [[0.2, 0.3, 1.0]]  # one input-space batch
     assert [r.parametrization for r in rs] == ["band", "input", "input", "band"]
     assert [r.wall_time_s for r in rs] == [1.0, 10.0, 11.0, 11.0]

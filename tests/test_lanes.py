@@ -1,0 +1,93 @@
+"""The batch drivers shared by both planners (dejax._lanes, dejax._lm.run), on small problems with
+known answers."""
+
+import numpy as np
+import optax
+import jax
+import jax.numpy as jnp
+
+from dejax import _lanes, _lm
+
+
+def test_chunks_fill_full_calls_and_pad_the_rest_to_a_power_of_two():
+    parts = list(_lanes.chunks(np.arange(100), 100, 32))
+    assert [len(t) for t, _ in parts] == [32, 32, 32, 4] and [len(i) for _, i in parts] == [32, 32, 32, 4]
+    assert np.array_equal(np.concatenate([t for t, _ in parts]), np.arange(100))
+    (t, idx), = _lanes.chunks(np.array([3, 9, 11, 40, 41]), 100, 32)  # 5 tasks: padded to 8 with task 3
+    assert list(t) == [3, 9, 11, 40, 41] and list(idx) == [3, 9, 11, 40, 41, 3, 3, 3]
+    assert [len(i) for _, i in _lanes.chunks(np.arange(6), 6, 32)] == [6]  # never more lanes than tasks
+
+
+def test_map_chunks_returns_the_real_tasks_only():
+    calls = []
+
+    def fn(idx, x):
+        calls.append(len(idx))
+        return {"k": idx, "y": 2.0 * x}
+
+    ks = np.array([7, 2, 5, 0, 9])
+    out = _lanes.map_chunks(fn, ks, 10, 4, np.arange(5.0))
+    assert calls == [4, 1] and list(out["k"]) == list(ks) and list(out["y"]) == [0.0, 2.0, 4.0, 6.0, 8.0]
+
+
+def _rosenbrock(th):
+    """Residuals of Rosenbrock's function, f64[..., 2], and their Jacobian, f64[..., 2, 2]."""
+    x, y = th[..., 0], th[..., 1]
+    r = np.stack([10.0 * (y - x**2), 1.0 - x], axis=-1)
+    j = np.stack([np.stack([-20.0 * x, 10.0 * np.ones_like(x)], -1),
+                  np.stack([-np.ones_like(x), np.zeros_like(x)], -1)], -2)
+    return r, j
+
+
+def test_levenberg_marquardt_batch_solves_each_task_as_alone():
+    # Rosenbrock from three starts (minimum at (1, 1), loss 0). Success: loss < 1e-20. Each task
+    # reaches the minimum; the batch's iterates and stop steps equal one-task runs; a task not
+    # run keeps its start; a task whose residual is not finite stalls at once.
+    starts = np.array([[-1.2, 1.0], [0.5, -0.3], [2.0, 2.0], [np.nan, 0.0]])
+
+    def run(th, todo):
+        trials = []
+
+        def jacobian(ks, t):
+            r, j = _rosenbrock(t)
+            return j, r
+
+        def evaluate(ks, t):
+            r, _ = _rosenbrock(t)
+            val = np.sum(r**2, axis=1)
+            return val, val < 1e-20, val
+
+        out = _lm.run(th, todo, jacobian, evaluate, 5, 200, lambda ks, it, acc, v, a: trials.append((list(ks), it)))
+        return out, trials
+
+    (theta, ok, stop), _ = run(starts, np.array([True, True, False, True]))
+    assert ok.tolist() == [True, True, False, False]
+    assert np.abs(theta[:2] - 1.0).max() < 1e-9 and np.array_equal(theta[2], starts[2])
+    assert stop[2] == 5 and stop[3] == 5  # not run; stalled before its first trial
+    for k in (0, 1):
+        (t1, ok1, s1), _ = run(starts[k:k + 1], np.array([True]))
+        assert ok1[0] and s1[0] == stop[k] and np.array_equal(t1[0], theta[k])
+
+
+def test_descend_stops_each_task_at_its_first_success():
+    # Gradient descent (optax.sgd) on (θ − c)², per task c; success: |θ − c| < 0.1. Task 0 starts
+    # there (stops at step 0, never moved), task 1 needs a few steps, task 2 is not run.
+    c = np.array([[1.0], [3.0], [5.0]])
+    opt = optax.sgd(0.25)
+    th0 = np.array([[1.05], [0.0], [0.0]])
+
+    def step(ks, th, st):
+        g = 2.0 * (th - c[ks])
+        upd, st2 = jax.vmap(opt.update)(jnp.asarray(g), st)
+        val = np.sum((th - c[ks]) ** 2, axis=1)
+        return th + np.asarray(upd), st2, val, np.sqrt(val) < 0.1, val
+
+    seen = []
+    theta, ok, stop, best, best_val = _lanes.descend(th0, jax.vmap(opt.init)(jnp.asarray(th0)),
+                                                     np.array([True, True, False]), step, 20,
+                                                     lambda ks, it, v, a: seen.append((it, list(ks))))
+    assert ok.tolist() == [True, True, False] and stop[0] == 0 and theta[0, 0] == 1.05
+    # task 1: θ_k = 3 (1 − 0.5^k), within 0.1 of 3 first at k = 5
+    assert stop[1] == 5 and abs(theta[1, 0] - 3.0 * (1 - 0.5**5)) < 1e-12
+    assert seen[0] == (0, [0, 1]) and seen[1] == (1, [1]) and theta[2, 0] == 0.0 and best_val[2] == np.inf
+    assert abs(best_val[1] - (3.0 * 0.5**5) ** 2) < 1e-12
