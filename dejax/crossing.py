@@ -383,7 +383,14 @@ def _steps(duration: float, dt: float) -> int:
 _COMPILED: dict = {}
 
 LANES = 8
-"""Most tasks per vmapped call of the input-space planner (``optimise_batch``)."""
+"""Most tasks per vmapped Adam step of the input-space planner (``optimise_batch``). Measured on the
+2-core CPU (2 s cross quintics, 4000 steps, K = 16; ``bench_crossing.py --phase batch``, medians of
+3): 99 ms a task with 1 lane, 53 with 2, 31 with 4, 23 with 8."""
+
+LM_LANES = 4
+"""Most tasks per vmapped Levenberg–Marquardt call (Jacobian and trial) of the input-space planner.
+The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and then loses: 214 ms a task
+with 1 lane, 168 with 2, 136 with 4, 208 with 8 (same measurement as ``LANES``)."""
 
 
 def _compiled(p: Params, cfg: CrossingConfig, steps: int):
@@ -467,10 +474,15 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
 
 def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingConfig(),
                    theta0: Array | None = None, quiet: bool = True) -> list[CrossingResult]:
-    """``optimise`` for tasks of one step count, vmapped (at most ``LANES`` tasks per call).
+    """``optimise`` for tasks of one step count, vmapped (at most ``LANES`` tasks per Adam call and
+    ``LM_LANES`` per Levenberg–Marquardt call).
 
     Each task runs as it would alone (its own Adam state, its own Levenberg–Marquardt damping)
-    and stops at its own first success.
+    and stops at its own first success, up to rounding: a vmapped call rounds differently from a
+    one-task call, and over hundreds of steps of a Jacobian with ``cond(JᵀJ)`` up to 1e10 a
+    path can part from the one-task path. Measured (``bench_crossing.py --phase batch``, four
+    2 s cross quintics): the same two tasks succeed either way; one arrives on the same path
+    (θ equal to 8e-9, 294 steps), the other on a nearby one (227 steps against 230).
 
     Args:
         p: model parameters.
@@ -522,12 +534,12 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingC
     if not success.all() and cfg.max_iter > adam_iter:
         def jacobian(ks, th):
             j, (r, _) = _lanes.map_chunks(lambda idx, t: jac_fn(jnp.asarray(t), _lanes.take(batch, idx)),
-                                          ks, b, LANES, th)
+                                          ks, b, LM_LANES, th)
             return j, r
 
         def evaluate(ks, th):
             r, aux = _lanes.map_chunks(lambda idx, t: res_fn(jnp.asarray(t), _lanes.take(batch, idx)),
-                                       ks, b, LANES, th)
+                                       ks, b, LM_LANES, th)
             return np.array([rm @ rm for rm in r]), aux.success, aux
 
         theta, lm_ok, lm_stop = _lm.run(theta, ~success, jacobian, evaluate, adam_iter, cfg.max_iter,

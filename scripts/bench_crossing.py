@@ -86,13 +86,21 @@ def batch_phase(p, ws, lanes: list[int], whole: int, out: pathlib.Path) -> None:
         t0 = time.perf_counter()
         rs = [crossing.input_task(p, *wsa, *m, cfg) for m in moves[:whole]]
         t_seq = time.perf_counter() - t0
-        same = max(float(np.abs(a.path.theta - b.path.theta).max()) for a, b in zip(rb, rs))
-        ok = [crossing.goal_met(r.path)[0] and bool(r.report.feasible) for r in rb]
+        def ok(r):
+            return crossing.goal_met(r.path)[0] and bool(r.report.feasible)
+
         lines.append(f"whole input_batch of {whole} tasks {t_batch:.1f} s, input_task one after the other "
                      f"{t_seq:.1f} s: {t_seq / t_batch:.1f}x (one run each, compiling included in both; "
-                     f"{sum(ok)}/{whole} feasible at their goal; steps {[r.iterations for r in rb]}; "
-                     f"max |theta_batch - theta_single| = {same:.1e})")
-        print(lines[-1], flush=True)
+                     f"batched {sum(map(ok, rb))}/{whole}, one by one {sum(map(ok, rs))}/{whole} feasible at "
+                     f"their goal)")
+        for m, a, b in zip(moves, rb, rs):
+            d = float(np.abs(a.path.theta - b.path.theta).max()) if a.path.theta.shape == b.path.theta.shape \
+                else float("nan")
+            lines.append(f"  {np.degrees(m[1]):7.2f} -> {np.degrees(m[2]):6.2f} deg: batched {ok(a)!s:5s} "
+                         f"{a.iterations:5d} steps (config w_end={a.path.config.w_end:g}, K={a.path.config.basis}); "
+                         f"alone {ok(b)!s:5s} {b.iterations:5d} steps (w_end={b.path.config.w_end:g}, "
+                         f"K={b.path.config.basis}); max |theta_batch - theta_alone| = {d:.1e}")
+        print("\n".join(lines[-whole - 1:]), flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     pathlib.Path(str(out) + "_batch.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
