@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Callable, Iterator
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -53,6 +54,15 @@ def map_chunks(fn: Callable, ks: np.ndarray, b: int, lanes: int, *per_task):
         out = fn(ks[pos], *(take(a, pos) for a in per_task))
         outs.append(jax.tree_util.tree_map(lambda x, k=len(part): np.asarray(x)[:k], out))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def over(fn: Callable, batch, b: int, lanes: int) -> Callable:
+    """``(ks, θ[ks]) ↦ fn(θ[ks], batch[ks])`` for a vmapped, jitted ``fn(θ, tasks)`` over a stacked batch
+    of b tasks, ``lanes`` at a time (``map_chunks``), as NumPy arrays."""
+    def call(ks, theta):
+        return map_chunks(lambda idx, t: fn(jnp.asarray(t), take(batch, idx)), ks, b, lanes, theta)
+
+    return call
 
 
 def descend(theta: np.ndarray, state, todo: np.ndarray, step: Callable, steps: int, record: Callable,

@@ -63,8 +63,9 @@ def run(theta: np.ndarray, todo: np.ndarray, jacobian: Callable, evaluate: Calla
     Args:
         theta: start points, f64[B, ...].
         todo: the tasks to run, bool[B].
-        jacobian: ``(ks, θ[ks]) ↦ (∂r/∂θ f64[n, M, ...], r f64[n, M])`` for the tasks ks.
-        evaluate: ``(ks, trial θ[ks]) ↦ (|r|² f64[n], success bool[n], aux)``.
+        jacobian: ``(ks, θ[ks]) ↦ (∂r/∂θ f64[n, M, ...], (r f64[n, M], aux))`` for the tasks ks
+            (``jax.jacfwd`` of ``θ ↦ (r, (r, aux))``, vmapped).
+        evaluate: ``(ks, trial θ[ks]) ↦ (|r|² f64[n], aux)``, with ``aux.success`` bool[n].
         it0, max_iter: the trial steps are numbered ``it0 + 1 … max_iter``.
         record: ``record(ks, it, accepted bool[n], loss f64[n], aux)``, called on every trial.
         progress: ``progress(it, success)`` after each trial step, if given.
@@ -85,7 +86,7 @@ def run(theta: np.ndarray, todo: np.ndarray, jacobian: Callable, evaluate: Calla
         ks = np.nonzero(running)[0]
         need = np.array([k for k in ks if k not in jac], int)
         if len(need):
-            j, r = jacobian(need, theta[need])
+            j, (r, _) = jacobian(need, theta[need])
             for n, k in enumerate(need):
                 with np.errstate(over="ignore", invalid="ignore"):
                     jac[k] = (np.asarray(j[n]).reshape(r.shape[1], -1), np.asarray(r[n]), float(r[n] @ r[n]))
@@ -100,8 +101,8 @@ def run(theta: np.ndarray, todo: np.ndarray, jacobian: Callable, evaluate: Calla
         ks = ks[running[ks]]
         if not len(ks):
             break
-        val, succ, aux = evaluate(ks, trial[ks])
-        val, succ = np.asarray(val), np.asarray(succ, bool)
+        val, aux = evaluate(ks, trial[ks])
+        val, succ = np.asarray(val), np.asarray(aux.success, bool)
         acc = np.isfinite(val) & (val < np.array([jac[k][2] for k in ks]))
         record(ks, it, acc, val, aux)
         for m, k in enumerate(ks):

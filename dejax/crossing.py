@@ -532,17 +532,14 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingC
     adam_steps = iters.copy()
     theta = np.where(success[:, None, None], theta, best)  # LM from each failed task's best Adam iterate
     if not success.all() and cfg.max_iter > adam_iter:
-        def jacobian(ks, th):
-            j, (r, _) = _lanes.map_chunks(lambda idx, t: jac_fn(jnp.asarray(t), _lanes.take(batch, idx)),
-                                          ks, b, LM_LANES, th)
-            return j, r
+        residuals_of = _lanes.over(res_fn, batch, b, LM_LANES)
 
         def evaluate(ks, th):
-            r, aux = _lanes.map_chunks(lambda idx, t: res_fn(jnp.asarray(t), _lanes.take(batch, idx)),
-                                       ks, b, LM_LANES, th)
-            return np.array([rm @ rm for rm in r]), aux.success, aux
+            r, aux = residuals_of(ks, th)
+            return np.array([rm @ rm for rm in r]), aux
 
-        theta, lm_ok, lm_stop = _lm.run(theta, ~success, jacobian, evaluate, adam_iter, cfg.max_iter,
+        theta, lm_ok, lm_stop = _lm.run(theta, ~success, _lanes.over(jac_fn, batch, b, LM_LANES), evaluate,
+                                        adam_iter, cfg.max_iter,
                                         lambda ks, it, acc, val, aux: record(ks, val, aux),
                                         lambda it, succ: progress(success | succ, " (LM)"))
         iters = np.where(success, iters, lm_stop)

@@ -342,18 +342,8 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
     """LM trial steps ``it0 + 1 … max_iter`` (``_lm.run``) for the tasks not ``done``, ``LM_LANES`` per
     call (``done``, ``iters`` and the histories are updated in place). Returns θ."""
     b = len(done)
-    res_fn = compiled_jacobian(p, cfg, steps)
-    check = compiled_check(p, cfg, steps)
-
-    def jacobian(ks, th):
-        j, (r, _) = _lanes.map_chunks(lambda idx, t: res_fn(jnp.asarray(t), _lanes.take(specs, idx)),
-                                      ks, b, LM_LANES, th)
-        return j, r
-
-    def evaluate(ks, th):
-        val, aux = _lanes.map_chunks(lambda idx, t: check(jnp.asarray(t), _lanes.take(specs, idx)),
-                                     ks, b, LM_LANES, th)
-        return val, aux.success, aux
+    jacobian = _lanes.over(compiled_jacobian(p, cfg, steps), specs, b, LM_LANES)
+    evaluate = _lanes.over(compiled_check(p, cfg, steps), specs, b, LM_LANES)
 
     def record(ks, it, acc, val, aux):  # a rejected trial leaves the task where it was
         loss_h[ks, it] = np.where(acc, val, loss_h[ks, it - 1])

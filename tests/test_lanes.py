@@ -1,6 +1,8 @@
 """The batch drivers shared by both planners (dejax._lanes, dejax._lm.run), on small problems with
 known answers."""
 
+from typing import NamedTuple
+
 import numpy as np
 import optax
 import jax
@@ -48,14 +50,17 @@ def test_levenberg_marquardt_batch_solves_each_task_as_alone():
     def run(th, todo):
         trials = []
 
+        class Aux(NamedTuple):
+            success: np.ndarray
+
         def jacobian(ks, t):
             r, j = _rosenbrock(t)
-            return j, r
+            return j, (r, None)
 
         def evaluate(ks, t):
             r, _ = _rosenbrock(t)
             val = np.sum(r**2, axis=1)
-            return val, val < 1e-20, val
+            return val, Aux(val < 1e-20)
 
         out = _lm.run(th, todo, jacobian, evaluate, 5, 200, lambda ks, it, acc, v, a: trials.append((list(ks), it)))
         return out, trials
