@@ -516,7 +516,7 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingC
 
     def progress(succ, lm=""):
         last = min(h["loss"][-1] for h in hist)
-        bar.update(1, (f"loss {last:.3g}{lm}" if b == 1 else f"{int(succ.sum())}/{b} at goal, best loss {last:.3g}{lm}"))
+        bar.update(1, f"loss {last:.3g}{lm}" if b == 1 else f"{int(succ.sum())}/{b} at goal, best loss {last:.3g}{lm}")
 
     def adam_step(ks, th, st):
         def call(idx, t, s):
@@ -658,8 +658,8 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
 
 
 def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, tasks: list[tuple],
-                cfgs: list[CrossingConfig], dt: float = simulate.DEFAULT_DT,
-                quiet: bool = True) -> list[planning.TaskResult]:
+                cfgs: list[CrossingConfig], dt: float = simulate.DEFAULT_DT, quiet: bool = True,
+                numbers: list[int] | None = None) -> list[planning.TaskResult]:
     """``input_task`` for many tasks: the tasks of one kind, config and step count are optimised together
     (``optimise_batch``), restarts included.
 
@@ -667,6 +667,8 @@ def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
         p, ws_q, ws_u, ws_stable, dt, quiet: as ``input_task``.
         tasks: ``(profile, a, b, duration, center)`` per task, as ``input_task``'s arguments.
         cfgs: the settings of each task.
+        numbers: each task's number in error messages (default 0, 1, …; a caller planning part of
+            its batch here passes the tasks' places in the whole batch).
 
     Returns:
         One ``planning.TaskResult`` per task, as ``input_task``'s; ``wall_time_s`` is that of the
@@ -677,7 +679,7 @@ def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
             task before anything runs).
     """
     built = []
-    for i, t in enumerate(tasks):
+    for i, t in zip(range(len(tasks)) if numbers is None else numbers, tasks):
         try:
             built.append(task_of(p, ws_q, ws_u, ws_stable, *t))
         except planning.PlanningError as exc:

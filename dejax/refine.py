@@ -551,7 +551,7 @@ def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
         from . import crossing
 
         others = crossing.input_batch(p, ws_q, ws_u, ws_stable, [tasks[i] for i in need],
-                                      [input_config(tasks[i], **iters) for i in need], quiet=quiet)
+                                      [input_config(tasks[i], **iters) for i in need], quiet=quiet, numbers=need)
         for i, other in zip(need, others):
             results[i] = other if cross[i] else _fallback(results[i], other, cfg.track_tol)
     return results

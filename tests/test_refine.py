@@ -198,10 +198,11 @@ def test_auto_batch_routes_like_auto_task(params, monkeypatch):
     monkeypatch.setattr(refine, "task_specs", lambda p, q, u, s, ts: [t[2] for t in ts])  # spec := b
     monkeypatch.setattr(refine, "band_batch", lambda p, specs, cfg, quiet: batches.append(specs)
                         or [fake("band", band_ok[b], 1.0) for b in specs])
-    monkeypatch.setattr(crossing, "input_batch", lambda p, q, u, s, ts, cfgs, **k: inputs.append([t[2] for t in ts])
-                        or [fake("input", input_ok[t[2]], 10.0) for t in ts])
+    monkeypatch.setattr(crossing, "input_batch", lambda p, q, u, s, ts, cfgs, **k: inputs.append(
+                        ([t[2] for t in ts], k["numbers"])) or [fake("input", input_ok[t[2]], 10.0) for t in ts])
     monkeypatch.setattr(crossing, "goal_met", lambda path: (True, ""))
     rs = refine.auto_batch(params, None, None, None, tasks)
-    assert batches == [[-0.1, 0.3, 1.0]] and inputs == [[0.2, 0.3, 1.0]]  # one input-space batch
+    # one input-space batch; its errors would name the tasks' places in the whole batch
+    assert batches == [[-0.1, 0.3, 1.0]] and inputs == [([0.2, 0.3, 1.0], [1, 2, 3])]
     assert [r.parametrization for r in rs] == ["band", "input", "input", "band"]
     assert [r.wall_time_s for r in rs] == [1.0, 10.0, 11.0, 11.0]
