@@ -678,12 +678,7 @@ def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
         planning.PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
             task before anything runs).
     """
-    built = []
-    for i, t in zip(range(len(tasks)) if numbers is None else numbers, tasks):
-        try:
-            built.append(task_of(p, ws_q, ws_u, ws_stable, *t))
-        except planning.PlanningError as exc:
-            raise planning.PlanningError(f"task {i}: {exc}") from None
+    built = planning.each_task(lambda *task: task_of(p, ws_q, ws_u, ws_stable, *task), tasks, numbers)
     return _solve(p, built, list(cfgs), dt, quiet)
 
 

@@ -474,13 +474,7 @@ def task_specs(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     Raises:
         planning.PlanningError: ``task i: …`` for the first task that cannot be set up.
     """
-    specs = []
-    for i, (profile, a, b, duration, center) in enumerate(tasks):
-        try:
-            specs.append(planning.band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center))
-        except planning.PlanningError as exc:
-            raise planning.PlanningError(f"task {i}: {exc}") from None
-    return specs
+    return planning.each_task(lambda *task: planning.band_task(p, ws_q, ws_u, ws_stable, *task), tasks)
 
 
 def max_iter_override(max_iter: int | None) -> dict:

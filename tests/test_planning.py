@@ -253,3 +253,18 @@ def test_closed_loop_on_a_plan_matches_solve_ivp(params, ws):
     got = np.asarray(ours.q)[::200]
     err = np.abs(got - sol.y[:3].T).max(axis=0) / np.abs(sol.y[:3]).max(axis=1)
     assert err.max() < 1e-6
+
+
+def test_each_task_names_the_failing_task():
+    # planning.each_task (refine.task_specs, crossing.input_batch): results in order; the first
+    # PlanningError re-raised with the task's number (its place, or the given numbers).
+    def build(x):
+        if x < 0:
+            raise planning.PlanningError(f"x={x} must be >= 0")
+        return 2 * x
+
+    assert planning.each_task(build, [(1,), (2,)]) == [2, 4]
+    with pytest.raises(planning.PlanningError, match=r"^task 1: x=-1 must be >= 0$"):
+        planning.each_task(build, [(1,), (-1,), (-2,)])
+    with pytest.raises(planning.PlanningError, match=r"^task 7: x=-1"):
+        planning.each_task(build, [(1,), (-1,)], numbers=[4, 7])
