@@ -163,14 +163,26 @@ class QyFit(NamedTuple):
     points: Array
 
 
+CLENSHAW_UNROLL = 8
+"""Recurrence steps per pass of ``chebyshev_eval``. Measured on the 2-core CPU (the band centreline's
+jet, 48 coefficients, at the 4001 times of a 0.5 s plan): 32 vmapped tasks took 5.5 ms a task
+rolled, 1.5 with 8, 1.6 with 64 (one task: 2.3–3.1 ms in all three); the batched refinement
+check compiles 1 s slower (11.0 → 11.8 s)."""
+
+
 def chebyshev_eval(coeffs: Array, x: Array) -> Array:
-    """Clenshaw evaluation of ``Σ c_k T_k(x)`` (differentiable; a rolled loop, so long series compile fast)."""
+    """Clenshaw evaluation of ``Σ c_k T_k(x)`` (differentiable).
+
+    A loop unrolled by ``CLENSHAW_UNROLL``, so long series still compile fast. The unrolling
+    lets XLA fuse eight recurrence steps into one pass over x; rolled, each step wrote the
+    whole (tasks × times) array, which in a vmapped batch no longer fits in cache.
+    """
     def body(carry, c):
         b1, b2 = carry
         return (2.0 * x * b1 - b2 + c, b1), None
 
     zero = jnp.zeros_like(x)
-    (b1, b2), _ = jax.lax.scan(body, (zero, zero), coeffs[:0:-1])
+    (b1, b2), _ = jax.lax.scan(body, (zero, zero), coeffs[:0:-1], unroll=CLENSHAW_UNROLL)
     return x * b1 - b2 + coeffs[0]
 
 

@@ -163,8 +163,7 @@ def residuals(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfi
     dt = spec.duration / steps
     gains = control.Gains()
     cl = simulate.closed_loop(p, gains, pl.q[0], pl.qd[0], pl.ref, dt)
-    raw = jax.vmap(lambda q, qd, a, b, c: control.pfl_input(p, gains, q, qd, control.Reference(a, b, c), False))(
-        cl.q, cl.qd, *pl.ref)
+    raw = cl.u_law  # the unsaturated law along the (saturated) closed loop
     d = cfg.margin * p.u_max
     r_plan = _violation(pl.u, d, p.u_max - d) / np.sqrt(pl.u.size)
     r_cl = _violation(raw, d, p.u_max - d) / np.sqrt(raw.size)

@@ -42,12 +42,16 @@ class Rollout(NamedTuple):
         qd: velocities, f64[N+1, 3].
         u: input held over ``[t_k, t_k+1)``, f64[N+1, 2] [N]; ``u[N]`` is the
             input the controller would apply at the last sample.
+        u_law: closed loop only (else None): the control law before saturation at the
+            samples, f64[N+1, 2] [N]; ``u`` is its clip to U. It is computed in the rollout's
+            own first RK4 stage, so a loss on it (``refine``) needs no second pass of eq. (3).
     """
 
     t: Array
     q: Array
     qd: Array
     u: Array
+    u_law: Array | None = None
 
 
 def rk4_step(f: Callable[[Array], Array], x: Array, dt: float) -> Array:
@@ -70,9 +74,9 @@ def plant_step(p: Params, x: Array, u: Array, dt: float) -> Array:
     return rk4_step(lambda xx: plant_rhs(p, xx, u), x, dt)
 
 
-def _pack(dt: float, xs: Array, us: Array) -> Rollout:
+def _pack(dt: float, xs: Array, us: Array, u_law: Array | None = None) -> Rollout:
     n = xs.shape[0]
-    return Rollout(jnp.arange(n) * dt, xs[:, :3], xs[:, 3:], us)
+    return Rollout(jnp.arange(n) * dt, xs[:, :3], xs[:, 3:], us, u_law)
 
 
 def open_loop(p: Params, q0: Array, qd0: Array, u: Array, dt: float = DEFAULT_DT) -> Rollout:
@@ -121,30 +125,38 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
             by default it is evaluated at every RK4 stage.
 
     Returns:
-        A ``Rollout`` of ``N + 1`` samples; ``u`` is the law at the samples.
+        A ``Rollout`` of ``N + 1`` samples; ``u`` is the law at the samples, ``u_law`` the
+        same before saturation.
     """
     x0 = jnp.concatenate([q0, qd0])
 
+    def raw(x, r):
+        return control.pfl_input(p, gains, x[:3], x[3:], r, False)
+
     def law(x, r):
-        return control.pfl_input(p, gains, x[:3], x[3:], r, saturation)
+        u = raw(x, r)
+        return control.saturate(p, u) if saturation else u
 
     def f(x, r):
         return plant_rhs(p, x, law(x, r))
 
     def step(x, rs):
         r0, r1 = control.Reference(*rs[0]), control.Reference(*rs[1])
-        u0 = law(x, r0)
+        w0 = raw(x, r0)
+        u0 = control.saturate(p, w0) if saturation else w0
         if sample_hold:
-            return plant_step(p, x, u0, dt), (x, u0)
+            return plant_step(p, x, u0, dt), (x, u0, w0)
         rm = hermite_midpoint(r0, r1, dt)
         k1 = plant_rhs(p, x, u0)
         k2 = f(x + 0.5 * dt * k1, rm)
         k3 = f(x + 0.5 * dt * k2, rm)
         k4 = f(x + dt * k3, r1)
-        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4), (x, u0)
+        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4), (x, u0, w0)
 
     ref = control.Reference(*ref)
     pairs = (tuple(a[:-1] for a in ref), tuple(a[1:] for a in ref))
-    xN, (xs, us) = jax.lax.scan(jax.checkpoint(step), x0, pairs)  # checkpoint: cheap reverse mode
-    uN = law(xN, control.Reference(*(a[-1] for a in ref)))
-    return _pack(dt, jnp.concatenate([xs, xN[None]]), jnp.concatenate([us, uN[None]]))
+    xN, (xs, us, ws) = jax.lax.scan(jax.checkpoint(step), x0, pairs)  # checkpoint: cheap reverse mode
+    wN = raw(xN, control.Reference(*(a[-1] for a in ref)))
+    uN = control.saturate(p, wN) if saturation else wN
+    return _pack(dt, jnp.concatenate([xs, xN[None]]), jnp.concatenate([us, uN[None]]),
+                 jnp.concatenate([ws, wN[None]]))

@@ -68,6 +68,23 @@ def test_saturation_keeps_u_in_U(params):
     u = np.asarray(r.u)
     assert u.min() >= 0.0 and u.max() <= params.u_max
     assert np.isclose(u.min(), 0.0) and np.isclose(u.max(), params.u_max)
+
+
+def test_rollout_law_before_saturation_is_eq3_at_the_samples(params):
+    # The saturated step of the test above: ``u_law``, recorded inside the rollout, must equal
+    # eq. (3) evaluated afresh (saturation off) at each sampled state, to 1e-12 N, and ``u`` must
+    # be its clip to U exactly; the law must really leave U, else the clip is not tested.
+    q_eq = workspace.rest_pose(params, +1)
+    za = collocated.z_of_q(params, q_eq)[:2] + jnp.array([3e-3, -3e-3])
+    ref = static_reference(za, 2001)
+    r = simulate.closed_loop(params, control.Gains(), q_eq, jnp.zeros(3), ref)
+    again = jax.vmap(lambda q, qd, a, b, c: control.pfl_input(params, control.Gains(), q, qd,
+                                                             control.Reference(a, b, c), False))(r.q, r.qd, *ref)
+    law = np.asarray(r.u_law)
+    assert np.abs(law - np.asarray(again)).max() < 1e-12
+    assert np.array_equal(np.asarray(r.u), np.clip(law, 0.0, params.u_max))
+    assert law.min() < -1e-3 and law.max() > params.u_max + 1e-3
+    assert simulate.open_loop(params, q_eq, jnp.zeros(3), r.u[:-1]).u_law is None
     assert np.isfinite(np.asarray(r.q)).all()
 
 
