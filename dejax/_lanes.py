@@ -1,17 +1,52 @@
 """Lanes: a batch of tasks run through vmapped, jitted calls, a few tasks per call.
 
 Each call takes at most ``lanes`` tasks, padded to a power of two (``bucket``), so that
-a batch whose tasks finish one by one compiles only a few shapes. Shared by ``refine``
+a batch whose tasks finish one by one compiles only a few shapes. On the CPU the calls of
+one batch run ``workers()`` at a time, one per core: one vmapped call runs on one core
+(its scans are sequential), and JAX releases the GIL while it runs. Shared by ``refine``
 (band tasks) and ``crossing`` (input-space tasks).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
+import os
 from typing import Callable, Iterator
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+MAX_WORKERS = 8
+"""Most concurrent calls ``workers()`` picks by itself (``DEJAX_WORKERS`` may set more). Measured
+on the 2-core CPU only: 64 refinement checks as two 32-lane calls took 647 ms one after the other
+and 469 ms on two threads (one 64-lane call: 788 ms)."""
+
+
+@functools.cache
+def workers() -> int:
+    """Concurrent vmapped calls: ``DEJAX_WORKERS`` if set (a positive integer), else on the CPU
+    the cores this process may use (at most ``MAX_WORKERS``), else 1 (an accelerator runs one call
+    at a time, and its lanes are cheap).
+
+    Raises:
+        ValueError: ``DEJAX_WORKERS`` is not a positive integer.
+    """
+    raw = os.environ.get("DEJAX_WORKERS", "").strip()
+    if raw:
+        if not raw.isdigit() or int(raw) < 1:
+            raise ValueError(f"DEJAX_WORKERS={raw!r} must be a positive integer (concurrent calls)")
+        return int(raw)
+    if jax.default_backend() != "cpu":
+        return 1
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(cores, MAX_WORKERS))
+
+
+@functools.cache
+def _pool(n: int) -> concurrent.futures.ThreadPoolExecutor:
+    return concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="dejax-lanes")
 
 
 def bucket(k: int, b: int) -> int:
@@ -24,15 +59,18 @@ def take(tree, idx):
     return jax.tree_util.tree_map(lambda x: x[idx], tree)
 
 
-def chunks(active: np.ndarray, b: int, lanes: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def chunks(active: np.ndarray, b: int, lanes: int, parallel: int = 1) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """The active task indices in calls of ``lanes`` (the last one of the rest), each padded to a
     bucket (by repeating its first task): yields ``(tasks, padded indices)``.
 
     Full calls first, not equal parts: 100 tasks in calls of 32 run as 32 + 32 + 32 + 4 lanes,
-    not as four parts of 25 each padded to 32 (128 lanes).
+    not as four parts of 25 each padded to 32 (128 lanes). With ``parallel`` calls at a time,
+    fewer tasks than ``parallel`` full calls are split so that each call has work: 5 tasks on
+    2 workers run as 3 + 2 (padded to 4 and 2).
     """
-    for i in range(0, len(active), lanes):
-        part = active[i:i + lanes]
+    size = max(1, min(lanes, -(-len(active) // parallel)))
+    for i in range(0, len(active), size):
+        part = active[i:i + size]
         k = len(part)
         yield part, np.concatenate([part, np.full(bucket(k, min(b, lanes)) - k, part[0])])
 
@@ -47,12 +85,19 @@ def map_chunks(fn: Callable, ks: np.ndarray, b: int, lanes: int, *per_task):
         per_task: pytrees of arrays aligned with ``ks`` (leading axis n), padded and passed on likewise.
 
     Returns:
-        ``fn``'s outputs for the n tasks, as NumPy arrays (leading axis n).
+        ``fn``'s outputs for the n tasks, as NumPy arrays (leading axis n). The calls run
+        ``workers()`` at a time. That number changes only how the tasks are grouped into
+        calls, which can change the rounding, not the result's maths.
     """
-    outs = []
-    for part, pos in chunks(np.arange(len(ks)), b, lanes):
+    n = workers()
+
+    def call(part_pos):
+        part, pos = part_pos
         out = fn(ks[pos], *(take(a, pos) for a in per_task))
-        outs.append(jax.tree_util.tree_map(lambda x, k=len(part): np.asarray(x)[:k], out))
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(part)], out)
+
+    parts = list(chunks(np.arange(len(ks)), b, lanes, n))
+    outs = list(_pool(n).map(call, parts)) if n > 1 and len(parts) > 1 else [call(c) for c in parts]
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
 

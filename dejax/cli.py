@@ -548,6 +548,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     _compilation_cache()
     try:
+        from . import _lanes
+
+        try:
+            _lanes.workers()  # DEJAX_WORKERS is checked before any work starts
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
         return args.func(args)
     except UserError as exc:
         print(f"dejax: error: {exc}", file=sys.stderr)

@@ -306,9 +306,9 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
     bar = Progress(cfg.max_iter + 1, "refine", unit="it", quiet=quiet)
     t0 = time.perf_counter()
     # Iteration 0 is a forward-only look: tasks already feasible never pay for a gradient.
-    val, aux = check(jnp.asarray(theta), specs)
-    loss_h[:, 0], viol_h[:, 0] = np.asarray(val), np.asarray(aux.plan_violation)
-    done = np.asarray(aux.success).copy()
+    val, aux = _lanes.over(check, specs, b, STEP_LANES)(np.arange(b), theta)
+    loss_h[:, 0], viol_h[:, 0] = val, aux.plan_violation
+    done = np.array(aux.success)
     iters[done] = 0
 
     def adam_step(ks, th, st):  # the step evaluates θ_it; a task that succeeds there is not moved

@@ -19,6 +19,7 @@ count is compiled once before timing); input-space times include compiling.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import time
@@ -142,6 +143,17 @@ def figure(rows, classes, path):
     plt.close(fig)
 
 
+@contextlib.contextmanager
+def one_worker():
+    """Run ``_lanes``' calls one at a time (as ``DEJAX_WORKERS=1`` would)."""
+    saved = _lanes.workers
+    _lanes.workers = lambda: 1
+    try:
+        yield
+    finally:
+        _lanes.workers = saved
+
+
 def batch_phase(p, ws, n, cfg, out):
     """Batched against sequential on n side quintics of 0.5 s between random stable equilibria.
 
@@ -178,17 +190,26 @@ def batch_phase(p, ws, n, cfg, out):
 
     res = {}
     lanes = refine.STEP_LANES
+    ks = np.arange(n)
 
-    def chunked_step():  # as refine_batch runs it: STEP_LANES tasks per call, the rest padded to a bucket
-        return [jax.block_until_ready(step(th[idx], _lanes.take(stt, idx), _lanes.take(bspecs, idx), live[idx])[0])
-                for _, idx in _lanes.chunks(np.arange(n), n, lanes)]
+    # Batched as refine_batch runs it: STEP_LANES tasks per call (the rest padded to a bucket),
+    # the calls _lanes.workers() at a time; and on one worker, to tell the lanes from the threads.
+    def batched_check():
+        return _lanes.over(check, bspecs, n, lanes)(ks, th)[0]
 
-    for name, fb, fs in (("check", lambda: check(th, bspecs), seq_check),
-                         ("step", chunked_step, seq_step)):
+    def batched_step():
+        def call(idx, t, s):
+            return step(jnp.asarray(t), s, _lanes.take(bspecs, idx), live[idx])[0]
+        return _lanes.map_chunks(call, ks, n, lanes, th, stt)
+
+    workers = _lanes.workers()
+    for name, fb, fs in (("check", batched_check, seq_check), ("step", batched_step, seq_step)):
         print(f"timing {name} ...", flush=True)
-        jax.block_until_ready(fb())  # compile
+        fb()  # compile
         fs()
         res[name] = (median_time(fb, 3), median_time(fs, 3))
+        with one_worker():
+            res[name + "1"] = median_time(fb, 3)
     # Whole refinements (compile first: the batch's buckets and the one-lane ones).
     refine.refine_batch(p, bspecs, cfg)
     refine.refine_batch(p, ones[0], cfg._replace(adam_iter=1, max_iter=2), theta0=np.full((1, cfg.basis), 25.0))
@@ -200,12 +221,15 @@ def batch_phase(p, ws, n, cfg, out):
     t_seq = time.perf_counter() - t0
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
-             f"{cfg.dt:g} s, {steps} steps); medians of 3 runs",
-             f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}"]
+             f"{cfg.dt:g} s, {steps} steps); medians of 3 runs; batched calls of {lanes} tasks, "
+             f"{workers} at a time (_lanes.workers)",
+             f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}   "
+             f"{'batched, 1 worker':>17s}"]
     for name, label in (("check", "forward-only loss (iteration 0)"),
-                        ("step", f"one gradient step ({lanes} per call)")):
+                        ("step", "one gradient step")):
         b_, s_ = res[name]
-        lines.append(f"{label:34s} {b_:10.3f} {s_:13.3f} {s_ / b_:8.1f}x")
+        b1 = res[name + "1"]
+        lines.append(f"{label:34s} {b_:10.3f} {s_:13.3f} {s_ / b_:8.1f}x   {b1:10.3f} s ({s_ / b1:.1f}x)")
     lines.append(f"{'whole refine_batch (max_iter ' + str(cfg.max_iter) + ')':34s} {t_batch:10.3f} {t_seq:13.3f} "
                  f"{t_seq / t_batch:8.1f}x   (one run; {int(rb.success_refine.sum())}/{n} feasible, iterations "
                  f"median {np.median(rb.iterations):.0f}, max {rb.iterations.max()})")

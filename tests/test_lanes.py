@@ -20,7 +20,53 @@ def test_chunks_fill_full_calls_and_pad_the_rest_to_a_power_of_two():
     assert [len(i) for _, i in _lanes.chunks(np.arange(6), 6, 32)] == [6]  # never more lanes than tasks
 
 
-def test_map_chunks_returns_the_real_tasks_only():
+def test_chunks_split_a_small_batch_over_the_workers():
+    parts = list(_lanes.chunks(np.array([3, 9, 11, 40, 41]), 100, 32, parallel=2))
+    assert [list(t) for t, _ in parts] == [[3, 9, 11], [40, 41]] and [len(i) for _, i in parts] == [4, 2]
+    parts = list(_lanes.chunks(np.arange(100), 100, 32, parallel=2))  # enough for full calls: as before
+    assert [len(t) for t, _ in parts] == [32, 32, 32, 4]
+    assert [len(t) for t, _ in _lanes.chunks(np.arange(3), 100, 32, parallel=8)] == [1, 1, 1]
+
+
+def test_map_chunks_on_workers_equals_one_worker(monkeypatch):
+    # Six calls of one task each on three threads: the same outputs, in task order, as on one.
+    seen = set()
+
+    def fn(idx, x):
+        import threading
+        seen.add(threading.current_thread().name)
+        return {"k": idx, "y": np.sin(x)}
+
+    ks = np.arange(6)[::-1]
+    outs = []
+    for n in (1, 3):
+        monkeypatch.setattr(_lanes, "workers", lambda n=n: n)
+        outs.append(_lanes.map_chunks(fn, ks, 6, 1, np.arange(6.0)))
+    assert all(np.array_equal(outs[0][k], outs[1][k]) for k in ("k", "y"))
+    assert list(outs[1]["k"]) == list(ks) and any(name.startswith("dejax-lanes") for name in seen)
+
+
+def test_workers_reads_dejax_workers(monkeypatch):
+    for raw, want in (("3", 3), (" 1 ", 1)):
+        monkeypatch.setenv("DEJAX_WORKERS", raw)
+        _lanes.workers.cache_clear()
+        assert _lanes.workers() == want
+    for bad in ("0", "-2", "two", "1.5"):
+        monkeypatch.setenv("DEJAX_WORKERS", bad)
+        _lanes.workers.cache_clear()
+        try:
+            _lanes.workers()
+        except ValueError as exc:
+            assert repr(bad) in str(exc) and "positive integer" in str(exc)
+        else:
+            raise AssertionError(f"DEJAX_WORKERS={bad!r} was accepted")
+    monkeypatch.delenv("DEJAX_WORKERS")
+    _lanes.workers.cache_clear()
+    assert 1 <= _lanes.workers() <= _lanes.MAX_WORKERS
+
+
+def test_map_chunks_returns_the_real_tasks_only(monkeypatch):
+    monkeypatch.setattr(_lanes, "workers", lambda: 1)
     calls = []
 
     def fn(idx, x):
