@@ -160,7 +160,10 @@ def batch_phase(p, ws, n, cfg, out):
     Three measurements: the forward-only check and one gradient step (the
     units of work ``refine_batch`` is made of) on n lanes against n one-lane
     calls, and whole ``refine_batch`` runs (each task stops at its own first
-    success, so one slow task sets the batched time).
+    success, so one slow task sets the batched time). Batched as the library
+    runs it: ``refine.STEP_LANES`` tasks per call, ``_lanes.workers()`` calls at
+    a time; and again on one worker, which separates the lanes' gain from the
+    threads'.
     """
     rng = np.random.default_rng(20261216)
     q, st = ws["q"], ws["stable"]
@@ -213,12 +216,23 @@ def batch_phase(p, ws, n, cfg, out):
     # Whole refinements (compile first: the batch's buckets and the one-lane ones).
     refine.refine_batch(p, bspecs, cfg)
     refine.refine_batch(p, ones[0], cfg._replace(adam_iter=1, max_iter=2), theta0=np.full((1, cfg.basis), 25.0))
-    t0 = time.perf_counter()
-    rb = refine.refine_batch(p, bspecs, cfg)
-    t_batch = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    rs = [refine.refine_batch(p, o, cfg) for o in ones]
-    t_seq = time.perf_counter() - t0
+    with one_worker():
+        refine.refine_batch(p, bspecs, cfg)
+    # Three rounds, the three ways in turn, so that the machine's drift falls on each alike.
+    whole = {"batch": [], "seq": [], "one": []}
+    rb = rs = None
+    for _ in range(3):
+        for key, fn in (("batch", lambda: refine.refine_batch(p, bspecs, cfg)),
+                        ("seq", lambda: [refine.refine_batch(p, o, cfg) for o in ones])):
+            t0 = time.perf_counter()
+            got = fn()
+            whole[key].append(time.perf_counter() - t0)
+            rb, rs = (got, rs) if key == "batch" else (rb, got)
+        with one_worker():
+            t0 = time.perf_counter()
+            refine.refine_batch(p, bspecs, cfg)
+            whole["one"].append(time.perf_counter() - t0)
+    t_batch, t_seq, t_one = (float(np.median(whole[k])) for k in ("batch", "seq", "one"))
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
              f"{cfg.dt:g} s, {steps} steps); medians of 3 runs; batched calls of {lanes} tasks, "
@@ -231,8 +245,9 @@ def batch_phase(p, ws, n, cfg, out):
         b1 = res[name + "1"]
         lines.append(f"{label:34s} {b_:10.3f} {s_:13.3f} {s_ / b_:8.1f}x   {b1:10.3f} s ({s_ / b1:.1f}x)")
     lines.append(f"{'whole refine_batch (max_iter ' + str(cfg.max_iter) + ')':34s} {t_batch:10.3f} {t_seq:13.3f} "
-                 f"{t_seq / t_batch:8.1f}x   (one run; {int(rb.success_refine.sum())}/{n} feasible, iterations "
-                 f"median {np.median(rb.iterations):.0f}, max {rb.iterations.max()})")
+                 f"{t_seq / t_batch:8.1f}x   {t_one:10.3f} s ({t_seq / t_one:.1f}x)")
+    lines.append(f"  whole refine_batch: {int(rb.success_refine.sum())}/{n} feasible, iterations median "
+                 f"{np.median(rb.iterations):.0f}, max {rb.iterations.max()}")
     lines.append(f"max |theta_batch - theta_single| = {same:.1e}")
     text = "\n".join(lines)
     print(text)
