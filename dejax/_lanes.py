@@ -24,20 +24,32 @@ on the 2-core CPU only: 64 refinement checks as two 32-lane calls took 647 ms on
 and 469 ms on two threads (one 64-lane call: 788 ms)."""
 
 
-@functools.cache
-def workers() -> int:
-    """Concurrent vmapped calls: ``DEJAX_WORKERS`` if set (a positive integer), else on the CPU
-    the cores this process may use (at most ``MAX_WORKERS``), else 1 (an accelerator runs one call
-    at a time, and its lanes are cheap).
+def env_workers() -> int | None:
+    """``DEJAX_WORKERS`` as a positive integer, or None when it is not set (no backend is touched).
 
     Raises:
         ValueError: ``DEJAX_WORKERS`` is not a positive integer.
     """
     raw = os.environ.get("DEJAX_WORKERS", "").strip()
-    if raw:
-        if not raw.isdigit() or int(raw) < 1:
-            raise ValueError(f"DEJAX_WORKERS={raw!r} must be a positive integer (concurrent calls)")
-        return int(raw)
+    if not raw:
+        return None
+    if not raw.isdigit() or int(raw) < 1:
+        raise ValueError(f"DEJAX_WORKERS={raw!r} must be a positive integer (concurrent calls)")
+    return int(raw)
+
+
+@functools.cache
+def workers() -> int:
+    """Concurrent vmapped calls: ``DEJAX_WORKERS`` if set (``env_workers``), else on the CPU the
+    cores this process may use (at most ``MAX_WORKERS``), else 1 (an accelerator runs one call
+    at a time, and its lanes are cheap).
+
+    Raises:
+        ValueError: ``DEJAX_WORKERS`` is not a positive integer.
+    """
+    n = env_workers()
+    if n is not None:
+        return n
     if jax.default_backend() != "cpu":
         return 1
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

@@ -551,7 +551,7 @@ def main(argv: list[str] | None = None) -> int:
         from . import _lanes
 
         try:
-            _lanes.workers()  # DEJAX_WORKERS is checked before any work starts
+            _lanes.env_workers()  # DEJAX_WORKERS is checked before any work starts
         except ValueError as exc:
             raise UserError(str(exc)) from None
         return args.func(args)

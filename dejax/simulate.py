@@ -133,17 +133,16 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
     def raw(x, r):
         return control.pfl_input(p, gains, x[:3], x[3:], r, False)
 
-    def law(x, r):
-        u = raw(x, r)
+    def clip(u):
         return control.saturate(p, u) if saturation else u
 
     def f(x, r):
-        return plant_rhs(p, x, law(x, r))
+        return plant_rhs(p, x, clip(raw(x, r)))
 
     def step(x, rs):
         r0, r1 = control.Reference(*rs[0]), control.Reference(*rs[1])
         w0 = raw(x, r0)
-        u0 = control.saturate(p, w0) if saturation else w0
+        u0 = clip(w0)
         if sample_hold:
             return plant_step(p, x, u0, dt), (x, u0, w0)
         rm = hermite_midpoint(r0, r1, dt)
@@ -157,6 +156,5 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
     pairs = (tuple(a[:-1] for a in ref), tuple(a[1:] for a in ref))
     xN, (xs, us, ws) = jax.lax.scan(jax.checkpoint(step), x0, pairs)  # checkpoint: cheap reverse mode
     wN = raw(xN, control.Reference(*(a[-1] for a in ref)))
-    uN = control.saturate(p, wN) if saturation else wN
-    return _pack(dt, jnp.concatenate([xs, xN[None]]), jnp.concatenate([us, uN[None]]),
+    return _pack(dt, jnp.concatenate([xs, xN[None]]), jnp.concatenate([us, clip(wN)[None]]),
                  jnp.concatenate([ws, wN[None]]))
