@@ -219,19 +219,17 @@ def batch_phase(p, ws, n, cfg, out):
     with one_worker():
         refine.refine_batch(p, bspecs, cfg)
     # Three rounds, the three ways in turn, so that the machine's drift falls on each alike.
-    whole = {"batch": [], "seq": [], "one": []}
-    rb = rs = None
+    whole, last = {"batch": [], "seq": [], "one": []}, {}
+    ways = (("batch", contextlib.nullcontext, lambda: refine.refine_batch(p, bspecs, cfg)),
+            ("seq", contextlib.nullcontext, lambda: [refine.refine_batch(p, o, cfg) for o in ones]),
+            ("one", one_worker, lambda: refine.refine_batch(p, bspecs, cfg)))
     for _ in range(3):
-        for key, fn in (("batch", lambda: refine.refine_batch(p, bspecs, cfg)),
-                        ("seq", lambda: [refine.refine_batch(p, o, cfg) for o in ones])):
-            t0 = time.perf_counter()
-            got = fn()
-            whole[key].append(time.perf_counter() - t0)
-            rb, rs = (got, rs) if key == "batch" else (rb, got)
-        with one_worker():
-            t0 = time.perf_counter()
-            refine.refine_batch(p, bspecs, cfg)
-            whole["one"].append(time.perf_counter() - t0)
+        for key, where, fn in ways:
+            with where():
+                t0 = time.perf_counter()
+                last[key] = fn()
+                whole[key].append(time.perf_counter() - t0)
+    rb, rs = last["batch"], last["seq"]
     t_batch, t_seq, t_one = (float(np.median(whole[k])) for k in ("batch", "seq", "one"))
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "

@@ -86,15 +86,8 @@ def test_main_returns_2_on_user_error(capsys):
 
 
 def test_bad_dejax_workers_is_a_user_error(tmp_path, monkeypatch, capsys):
-    from dejax import _lanes
-
-    monkeypatch.setenv("DEJAX_WORKERS", "0")
-    _lanes.workers.cache_clear()
-    try:
-        assert cli.main(["workspace", "--out", str(tmp_path / "w.h5"), "--quiet"]) == 2
-    finally:
-        monkeypatch.delenv("DEJAX_WORKERS")
-        _lanes.workers.cache_clear()
+    monkeypatch.setenv("DEJAX_WORKERS", "0")  # read by _lanes.env_workers (not cached); undone after
+    assert cli.main(["workspace", "--out", str(tmp_path / "w.h5"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "DEJAX_WORKERS='0' must be a positive integer" in err and "Traceback" not in err
     assert not (tmp_path / "w.h5").exists()
