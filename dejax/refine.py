@@ -28,9 +28,16 @@ starts in motion needs it). The loss is a sum of squares ``|r(θ)|²``
 * ``w_reg``: ``|θ|²``.
 
 The optimiser: ``adam_iter`` steps of an optax optimiser (Adam by default),
-which find the basin from far away, then Levenberg–Marquardt on ``r(θ)``
-(Jacobian by forward mode, K tangents), which finishes in a few steps where
-Adam creeps or oscillates between the two input bounds.
+then Levenberg–Marquardt on ``r(θ)`` (Jacobian by forward mode, K tangents).
+By default ``adam_iter = 0``: LM from the first step. Measured (2-core CPU,
+``max_iter`` 30): the tasks the hump-free plan misses by a little (two 0.5 s
+side quintics of a 100-task batch, and two side sines of the benchmark suite)
+took 11, 6, 11 and 10 steps with 10 Adam steps first (Adam lowered the
+violation by ≈ 12 % a step; LM then finished in one or two) and 1, 1, 1 and 6
+with LM at once; from far starts (θ = ±25, random θ) LM at once took 0–4 steps
+on two quintics where Adam first took 7–12, and on a sine it solved as many
+starts (2 of 4). ``adam_iter > 0`` keeps the optax phase (any optimizer
+taking a learning rate), which the input-space planner (``crossing``) uses.
 
 Refinement runs at a coarser step (``RefineConfig.dt``) and stops for each
 task as soon as its plan is feasible and tracked; the result is then
@@ -65,7 +72,8 @@ class RefineConfig(NamedTuple):
     Attributes:
         optimizer: name of an optax optimizer taking a learning rate (``adam``).
         learning_rate: its step size (θ is dimensionless).
-        adam_iter: steps of that optimizer before Levenberg–Marquardt takes over.
+        adam_iter: steps of that optimizer before Levenberg–Marquardt takes over (default 0:
+            LM from the first step, measured in the module docstring).
         max_iter: largest number of steps in all (optimizer steps, then LM trial steps).
         basis: number K of correction basis functions (``config_for`` picks it per task).
         dt: step [s] of the plan and rollout inside the loss.
@@ -81,7 +89,7 @@ class RefineConfig(NamedTuple):
 
     optimizer: str = "adam"
     learning_rate: float = 0.2
-    adam_iter: int = 10
+    adam_iter: int = 0
     max_iter: int = 60
     basis: int = 6
     dt: float = 2.5e-4
@@ -324,10 +332,14 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
         bar.update(1, f"{int((done | succ).sum())}/{b} feasible")
 
     adam_iter = min(cfg.adam_iter, cfg.max_iter)
-    theta, succ, stop, best, _ = _lanes.descend(theta, jax.vmap(opt.init)(jnp.asarray(theta)), ~done, adam_step,
-                                                adam_iter, record, progress)
-    iters[succ] = stop[succ]
-    done |= succ
+    best = theta
+    if adam_iter > 0:  # (with none, LM starts from the check: no gradient is spent on iteration 0)
+        theta, succ, stop, best, _ = _lanes.descend(theta, jax.vmap(opt.init)(jnp.asarray(theta)), ~done,
+                                                    adam_step, adam_iter, record, progress)
+        iters[succ] = stop[succ]
+        done |= succ
+    else:
+        progress(0, done)
     if not done.all() and cfg.max_iter > adam_iter:
         # LM from each unfinished task's best iterate so far (Adam's loss need not fall monotonically).
         start = np.where(done[:, None], theta, best)

@@ -118,6 +118,18 @@ def test_infeasible_start_becomes_feasible(params, specs, singles):
     assert bool(rep.feasible) and emax < 1e-5 and u_ok
 
 
+def test_default_is_levenberg_marquardt_from_the_start(params, specs):
+    # The default config takes no optax steps (adam_iter = 0): from θ0 = BAD, Levenberg-Marquardt
+    # alone makes the plan feasible and tracked within 10 steps, and the result re-planned and
+    # re-tracked at the full step is feasible.
+    assert CFG.adam_iter == 0
+    r = refine.refine_batch(params, refine.stack([specs[0]]), CFG, theta0=BAD[None])
+    assert bool(r.success_refine[0]) and 1 <= r.iterations[0] <= 10
+    assert np.isfinite(r.loss_history[0, : r.iterations[0] + 1]).all()
+    _, rep, _, emax, _, u_ok = refine.verify(params, specs[0], r.theta[0])
+    assert bool(rep.feasible) and emax < 1e-5 and u_ok
+
+
 @pytest.mark.parametrize("lanes", [8, 1])
 def test_batch_equals_per_task(params, specs, singles, lanes, monkeypatch):
     # Two different tasks (durations 0.5 s each, so the same step) refined in one vmapped call
