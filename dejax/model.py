@@ -261,8 +261,20 @@ def actuator_lengths(p: Params, q: Array) -> Array:
 
 
 def actuation_jacobian(p: Params, q: Array) -> Array:
-    """``J(q) = ∂l_DE/∂q``: f64[2, 3]."""
-    return jax.jacfwd(actuator_lengths, argnums=1)(p, q)
+    """``J(q) = ∂l_DE/∂q``: f64[2, 3].
+
+    In closed form: row i is ``[n_i, n_i · ∂P_i/∂α]`` with ``n_i`` the unit vector from
+    ``B_i`` to ``P_i`` and ``∂P_i/∂α = s_i a (−sin α, cos α)`` (tests check it against SymPy
+    and central differences). ``jax.jacfwd`` of ``actuator_lengths`` runs three tangents
+    through every op instead: a 2000-step closed-loop rollout took 8 % longer with it in 32
+    lanes and 13 % alone (2-core CPU, medians of 5, three rounds).
+    """
+    B, P = attachment_points(p, q)
+    d = P - B
+    n = d / jnp.sqrt(jnp.sum(d**2, axis=-1, keepdims=True))
+    s = jnp.array(SIDES)
+    lever = s * p.a * (n[:, 1] * jnp.cos(q[2]) - n[:, 0] * jnp.sin(q[2]))
+    return jnp.concatenate([n, lever[:, None]], axis=1)
 
 
 # --------------------------------------------------------------------------
@@ -404,11 +416,19 @@ def total_energy(p: Params, q: Array, qd: Array) -> Array:
     return kinetic_energy(p, qd) + potential(p, q)
 
 
+def inverse_mass(p: Params) -> Array:
+    """The diagonal of ``M⁻¹``, ``[1/m, 1/m, 1/Jp]``: f64[3]."""
+    return 1.0 / jnp.array([p.m, p.m, p.Jp])
+
+
+def bias_force(p: Params, q: Array, qd: Array) -> Array:
+    """The input-free forces of eq. (1), ``h = D(q) q̇ + G(q)`` [N, N, N m]: f64[3]."""
+    return mm(damping_matrix(p, q), qd) + generalized_force(p, q)
+
+
 def forward_dynamics(p: Params, q: Array, qd: Array, u: Array) -> Array:
     """Eq. (1) solved for ``q̈ = M⁻¹(Jᵀu − D q̇ − G)``: f64[3]."""
-    J = actuation_jacobian(p, q)
-    rhs = mm(J.T, u) - mm(damping_matrix(p, q), qd) - generalized_force(p, q)
-    return rhs / jnp.array([p.m, p.m, p.Jp])
+    return inverse_mass(p) * (mm(actuation_jacobian(p, q).T, u) - bias_force(p, q, qd))
 
 
 def inverse_dynamics(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
@@ -418,7 +438,7 @@ def inverse_dynamics(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
     the least-squares input.
     """
     J = actuation_jacobian(p, q)
-    f = mm(mass_matrix(p), qdd) + mm(damping_matrix(p, q), qd) + generalized_force(p, q)
+    f = mm(mass_matrix(p), qdd) + bias_force(p, q, qd)
     return solve_2x2(mm(J, J.T), mm(J, f))
 
 

@@ -130,23 +130,23 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
     """
     x0 = jnp.concatenate([q0, qd0])
 
-    def raw(x, r):
-        return control.pfl_input(p, gains, x[:3], x[3:], r, False)
-
     def clip(u):
         return control.saturate(p, u) if saturation else u
 
+    def rhs(x, r):  # (ẋ, the law before saturation)
+        qdd, w = control.closed_loop_acceleration(p, gains, x[:3], x[3:], r, saturation)
+        return jnp.concatenate([x[3:], qdd]), w
+
     def f(x, r):
-        return plant_rhs(p, x, clip(raw(x, r)))
+        return rhs(x, r)[0]
 
     def step(x, rs):
         r0, r1 = control.Reference(*rs[0]), control.Reference(*rs[1])
-        w0 = raw(x, r0)
+        k1, w0 = rhs(x, r0)
         u0 = clip(w0)
         if sample_hold:
             return plant_step(p, x, u0, dt), (x, u0, w0)
         rm = hermite_midpoint(r0, r1, dt)
-        k1 = plant_rhs(p, x, u0)
         k2 = f(x + 0.5 * dt * k1, rm)
         k3 = f(x + 0.5 * dt * k2, rm)
         k4 = f(x + dt * k3, r1)
@@ -155,6 +155,6 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
     ref = control.Reference(*ref)
     pairs = (tuple(a[:-1] for a in ref), tuple(a[1:] for a in ref))
     xN, (xs, us, ws) = jax.lax.scan(jax.checkpoint(step), x0, pairs)  # checkpoint: cheap reverse mode
-    wN = raw(xN, control.Reference(*(a[-1] for a in ref)))
+    wN = rhs(xN, control.Reference(*(a[-1] for a in ref)))[1]
     return _pack(dt, jnp.concatenate([xs, xN[None]]), jnp.concatenate([us, clip(wN)[None]]),
                  jnp.concatenate([ws, wN[None]]))

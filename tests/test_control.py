@@ -22,6 +22,45 @@ def moving_reference(za0, n, dt, amp=2e-4, freq=1.0):
     return control.Reference(za0 + amp * s, amp * w * c, -amp * w**2 * s)
 
 
+def collocated_eq3(params, gains, q, qd, ref):
+    """Eq. (3) as the paper writes it, from the collocated form of eq. (2): the reference for
+    the q-coordinate law of ``control.pfl_input``."""
+    t = collocated.form_at_q(params, q, qd)
+    Maa, Mau, Muu = t.Mz[:2, :2], t.Mz[:2, 2], t.Mz[2, 2]
+    z = collocated.z_of_q(params, q)
+    zd = collocated.coordinate_jacobian(params, q) @ qd
+    v = ref.za_dd - gains.kd * (zd[:2] - ref.za_d) - gains.kp * (z[:2] - ref.za)
+    return t.zeta[:2] - Mau * t.zeta[2] / Muu + (Maa - jnp.outer(Mau, Mau) / Muu) @ v
+
+
+def test_law_equals_the_collocated_form_of_eq3(params):
+    # pfl_input computes eq. (3) in q coordinates, (J M⁻¹ Jᵀ)⁻¹ (v + J M⁻¹ h − J̇ q̇); it must equal
+    # the collocated form ζa − Mzau Mzuu⁻¹ ζu + M̃ v at 50 random states about both rest poses
+    # (±2 mm, ±3°, velocities up to 0.1 m/s and 1 rad/s, references up to 1 mm off with rates),
+    # to 1e-10 relative to the input's size, with non-diagonal gains. And the closed loop's
+    # acceleration must make z̈a = v exactly (to 1e-9 relative): the law's defining property.
+    rng = np.random.default_rng(3)
+    gains = control.Gains(jnp.array([120.0, 80.0]), jnp.array([9.0, 14.0]))
+    for side in (-1, +1):
+        q_eq = np.asarray(workspace.rest_pose(params, side))
+        for _ in range(25):
+            q = jnp.asarray(q_eq + rng.uniform(-1, 1, 3) * [2e-3, 2e-3, np.radians(3.0)])
+            qd = jnp.asarray(rng.uniform(-1, 1, 3) * [0.1, 0.1, 1.0])
+            za = collocated.z_of_q(params, q)[:2] + rng.uniform(-1e-3, 1e-3, 2)
+            ref = control.Reference(za, jnp.asarray(rng.uniform(-0.05, 0.05, 2)),
+                                    jnp.asarray(rng.uniform(-5.0, 5.0, 2)))
+            u = control.pfl_input(params, gains, q, qd, ref, False)
+            want = collocated_eq3(params, gains, q, qd, ref)
+            assert np.abs(u - want).max() < 1e-10 * np.abs(want).max()
+            qdd, law = control.closed_loop_acceleration(params, gains, q, qd, ref, saturation=False)
+            assert np.array_equal(law, u)
+            zdd = jax.jvp(lambda qq, vv: jax.jvp(lambda x: collocated.z_of_q(params, x), (qq,), (vv,))[1],
+                          (q, qd), (qd, qdd))[1][:2]
+            zd = collocated.coordinate_jacobian(params, q)[:2] @ qd
+            v = ref.za_dd - gains.kd * (zd - ref.za_d) - gains.kp * (collocated.z_of_q(params, q)[:2] - ref.za)
+            assert np.abs(zdd - v).max() < 1e-9 * np.abs(v).max()
+
+
 def test_error_decays_at_the_rate_set_by_the_gains(params):
     # Saturation off, 1 mm error on DEA 1 at the 0 V tilted pose. The error must
     # follow the analytic solution of ë + KD ė + KP e = 0 (ζ = 0.5,
