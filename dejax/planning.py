@@ -318,7 +318,7 @@ def annihilator(p: Params, q: Array) -> Array:
 
 def zero_dynamics_residual(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
     """``J0ᵀ(M q̈ + D q̇ + G)`` [N m/m…] — zero along a consistent plan (eq. 6)."""
-    f = model.mass_matrix(p) @ qdd + model.damping_matrix(p, q) @ qd + model.generalized_force(p, q)
+    f = model.mass_matrix(p) @ qdd + model.bias_force(p, q, qd)
     return annihilator(p, q) @ f
 
 
@@ -331,7 +331,7 @@ def _slave_acceleration(p: Params, slave: int, q: Array, qd: Array, qdd_planned:
     j0 = annihilator(p, q)
     mdiag = jnp.array([p.m, p.m, p.Jp])
     acc = qdd_planned.at[slave].set(0.0)
-    rest = model.mm(j0, mdiag * acc + model.mm(model.damping_matrix(p, q), qd) + model.generalized_force(p, q))
+    rest = model.mm(j0, mdiag * acc + model.bias_force(p, q, qd))
     return -rest / (j0[slave] * mdiag[slave])
 
 
