@@ -482,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "fitted over the equilibria; input: the DEA inputs planned inside U and q from the "
                          "forward dynamics (crosses the unstable middle; --method gradient only)")
     pp.add_argument("--max-iter", type=int, default=None,
-                    help="iterations: random humps (default 50), gradient refinement steps: Adam, then "
+                    help="iterations: random humps (default 50), gradient refinement steps: "
                          "Levenberg-Marquardt (default 60) or, with "
                          "--parametrization input, input-space steps: Adam, then Levenberg-Marquardt (default 300; "
                          "400 for a sine; a rest-to-rest move that fails is restarted, the last time with twice the "

@@ -157,13 +157,14 @@ def one_worker():
 def batch_phase(p, ws, n, cfg, out):
     """Batched against sequential on n side quintics of 0.5 s between random stable equilibria.
 
-    Three measurements: the forward-only check and one gradient step (the
-    units of work ``refine_batch`` is made of) on n lanes against n one-lane
-    calls, and whole ``refine_batch`` runs (each task stops at its own first
+    Four measurements: the forward-only check, one Adam step (value and
+    ``jax.grad``) and one Levenberg–Marquardt Jacobian (``jax.jacfwd``), the
+    units of work ``refine_batch`` is made of, on n lanes against n one-lane
+    calls; and whole ``refine_batch`` runs (each task stops at its own first
     success, so one slow task sets the batched time). Batched as the library
-    runs it: ``refine.STEP_LANES`` tasks per call, ``_lanes.workers()`` calls at
-    a time; and again on one worker, which separates the lanes' gain from the
-    threads'.
+    runs it: ``refine.STEP_LANES`` tasks per check or Adam call and
+    ``refine.LM_LANES`` per Jacobian, ``_lanes.workers()`` calls at a time; and
+    again on one worker, which separates the lanes' gain from the threads'.
     """
     rng = np.random.default_rng(20261216)
     q, st = ws["q"], ws["stable"]
@@ -178,7 +179,8 @@ def batch_phase(p, ws, n, cfg, out):
     steps = refine._steps(0.5, cfg.dt)
     check = refine.compiled_check(p, cfg, steps)
     opt, step = refine.compiled_step(p, cfg, steps)
-    th = jnp.full((n, cfg.basis), 1.0)  # a non-zero correction: a real gradient step
+    jac = refine.compiled_jacobian(p, cfg, steps)
+    th = jnp.full((n, cfg.basis), 1.0)  # a non-zero correction: a real gradient step and Jacobian
     stt = jax.vmap(opt.init)(th)
     live = jnp.zeros(n, bool)
 
@@ -190,6 +192,9 @@ def batch_phase(p, ws, n, cfg, out):
 
     def seq_step():
         return [jax.block_until_ready(step(th[:1], st1, o, live[:1])[0]) for o in ones]
+
+    def seq_jac():
+        return [jax.block_until_ready(jac(th[:1], o)[0]) for o in ones]
 
     res = {}
     lanes = refine.STEP_LANES
@@ -205,8 +210,12 @@ def batch_phase(p, ws, n, cfg, out):
             return step(jnp.asarray(t), s, _lanes.take(bspecs, idx), live[idx])[0]
         return _lanes.map_chunks(call, ks, n, lanes, th, stt)
 
+    def batched_jac():  # as refine_batch's LM phase runs it: LM_LANES tasks per call
+        return _lanes.over(jac, bspecs, n, refine.LM_LANES)(ks, th)[0]
+
     workers = _lanes.workers()
-    for name, fb, fs in (("check", batched_check, seq_check), ("step", batched_step, seq_step)):
+    for name, fb, fs in (("check", batched_check, seq_check), ("step", batched_step, seq_step),
+                         ("jac", batched_jac, seq_jac)):
         print(f"timing {name} ...", flush=True)
         fb()  # compile
         fs()
@@ -233,12 +242,14 @@ def batch_phase(p, ws, n, cfg, out):
     t_batch, t_seq, t_one = (float(np.median(whole[k])) for k in ("batch", "seq", "one"))
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
-             f"{cfg.dt:g} s, {steps} steps); medians of 3 runs; batched calls of {lanes} tasks, "
+             f"{cfg.dt:g} s, {steps} steps); medians of 3 runs; batched calls of {lanes} tasks ({refine.LM_LANES} "
+             f"for the Jacobian), "
              f"{workers} at a time (_lanes.workers)",
              f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}   "
              f"{'batched, 1 worker':>17s}"]
     for name, label in (("check", "forward-only loss (iteration 0)"),
-                        ("step", "one gradient step")):
+                        ("step", "one Adam step (jax.grad)"),
+                        ("jac", "one LM Jacobian (jax.jacfwd)")):
         b_, s_ = res[name]
         b1 = res[name + "1"]
         lines.append(f"{label:34s} {b_:10.3f} {s_:13.3f} {s_ / b_:8.1f}x   {b1:10.3f} s ({s_ / b1:.1f}x)")
