@@ -70,9 +70,9 @@ def _law(p: Params, gains: Gains, q: Array, qd: Array, ref: Reference) -> tuple[
     J = model.actuation_jacobian(p, q)
     h = model.bias_force(p, q, qd)
     minv = model.inverse_mass(p)
-    _, jd_qd = jax.jvp(lambda qq: mm(model.actuation_jacobian(p, qq), qd), (q,), (qd,))  # J̇ q̇
+    zd_a, jd_qd = jax.jvp(lambda qq: mm(model.actuation_jacobian(p, qq), qd), (q,), (qd,))  # ża = J q̇, J̇ q̇
     err = model.actuator_lengths(p, q) - ref.za
-    err_d = mm(J, qd) - ref.za_d
+    err_d = zd_a - ref.za_d
     v = ref.za_dd - gains.kd * err_d - gains.kp * err
     lam = mm(J * minv, J.T)  # J M⁻¹ Jᵀ = (Mz⁻¹)aa, the inverse of the Schur complement M̃
     return model.solve_2x2(lam, v + mm(J, minv * h) - jd_qd), J, h

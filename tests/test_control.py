@@ -37,7 +37,7 @@ def test_law_equals_the_collocated_form_of_eq3(params):
     # pfl_input computes eq. (3) in q coordinates, (J M⁻¹ Jᵀ)⁻¹ (v + J M⁻¹ h − J̇ q̇); it must equal
     # the collocated form ζa − Mzau Mzuu⁻¹ ζu + M̃ v at 50 random states about both rest poses
     # (±2 mm, ±3°, velocities up to 0.1 m/s and 1 rad/s, references up to 1 mm off with rates),
-    # to 1e-10 relative to the input's size, with non-diagonal gains. And the closed loop's
+    # to 1e-10 relative to the input's size, with unequal gains per DEA. And the closed loop's
     # acceleration must make z̈a = v exactly (to 1e-9 relative): the law's defining property.
     rng = np.random.default_rng(3)
     gains = control.Gains(jnp.array([120.0, 80.0]), jnp.array([9.0, 14.0]))
