@@ -24,13 +24,13 @@ def moving_reference(za0, n, dt, amp=2e-4, freq=1.0):
 
 def collocated_eq3(params, gains, q, qd, ref):
     """Eq. (3) as the paper writes it, from the collocated form of eq. (2): the reference for
-    the q-coordinate law of ``control.pfl_input``."""
+    the q-coordinate law of ``control.pfl_input``. Returns ``(u, v)``, v the commanded z̈a."""
     t = collocated.form_at_q(params, q, qd)
     Maa, Mau, Muu = t.Mz[:2, :2], t.Mz[:2, 2], t.Mz[2, 2]
     z = collocated.z_of_q(params, q)
     zd = collocated.coordinate_jacobian(params, q) @ qd
     v = ref.za_dd - gains.kd * (zd[:2] - ref.za_d) - gains.kp * (z[:2] - ref.za)
-    return t.zeta[:2] - Mau * t.zeta[2] / Muu + (Maa - jnp.outer(Mau, Mau) / Muu) @ v
+    return t.zeta[:2] - Mau * t.zeta[2] / Muu + (Maa - jnp.outer(Mau, Mau) / Muu) @ v, v
 
 
 def test_law_equals_the_collocated_form_of_eq3(params):
@@ -50,14 +50,12 @@ def test_law_equals_the_collocated_form_of_eq3(params):
             ref = control.Reference(za, jnp.asarray(rng.uniform(-0.05, 0.05, 2)),
                                     jnp.asarray(rng.uniform(-5.0, 5.0, 2)))
             u = control.pfl_input(params, gains, q, qd, ref, False)
-            want = collocated_eq3(params, gains, q, qd, ref)
+            want, v = collocated_eq3(params, gains, q, qd, ref)
             assert np.abs(u - want).max() < 1e-10 * np.abs(want).max()
             qdd, law = control.closed_loop_acceleration(params, gains, q, qd, ref, saturation=False)
             assert np.array_equal(law, u)
             zdd = jax.jvp(lambda qq, vv: jax.jvp(lambda x: collocated.z_of_q(params, x), (qq,), (vv,))[1],
                           (q, qd), (qd, qdd))[1][:2]
-            zd = collocated.coordinate_jacobian(params, q)[:2] @ qd
-            v = ref.za_dd - gains.kd * (zd - ref.za_d) - gains.kp * (collocated.z_of_q(params, q)[:2] - ref.za)
             assert np.abs(zdd - v).max() < 1e-9 * np.abs(v).max()
 
 

@@ -105,6 +105,14 @@ def singles(params, specs):
             for k, s in enumerate(specs)]
 
 
+def _assert_refined(params, spec, r):
+    """A one-task refinement's losses are finite up to its stop, and its θ re-planned and
+    re-tracked at the full step is feasible, tracked to 1e-5 and its closed-loop u in U."""
+    assert np.isfinite(r.loss_history[0, : r.iterations[0] + 1]).all()
+    _, rep, _, emax, _, u_ok = refine.verify(params, spec, r.theta[0])
+    assert bool(rep.feasible) and emax < 1e-5 and u_ok
+
+
 def test_infeasible_start_becomes_feasible(params, specs, singles):
     # From θ0 = BAD the planned input leaves U; two Adam steps, then Levenberg-Marquardt
     # bring it back inside, and the re-planned, re-tracked result at the full step is
@@ -113,9 +121,7 @@ def test_infeasible_start_becomes_feasible(params, specs, singles):
     _, _, aux0 = _loss_and_grad(params, spec, BAD)
     assert not bool(aux0.success[0]) and float(aux0.plan_violation[0]) > 0
     assert bool(r.success_refine[0]) and CFG_LM.adam_iter < r.iterations[0] < CFG_LM.max_iter
-    assert np.isfinite(r.loss_history[0, : r.iterations[0] + 1]).all()
-    _, rep, _, emax, _, u_ok = refine.verify(params, spec, r.theta[0])
-    assert bool(rep.feasible) and emax < 1e-5 and u_ok
+    _assert_refined(params, spec, r)
 
 
 def test_default_is_levenberg_marquardt_from_the_start(params, specs):
@@ -125,9 +131,7 @@ def test_default_is_levenberg_marquardt_from_the_start(params, specs):
     assert CFG.adam_iter == 0
     r = refine.refine_batch(params, refine.stack([specs[0]]), CFG, theta0=BAD[None])
     assert bool(r.success_refine[0]) and 1 <= r.iterations[0] <= 10
-    assert np.isfinite(r.loss_history[0, : r.iterations[0] + 1]).all()
-    _, rep, _, emax, _, u_ok = refine.verify(params, specs[0], r.theta[0])
-    assert bool(rep.feasible) and emax < 1e-5 and u_ok
+    _assert_refined(params, specs[0], r)
 
 
 @pytest.mark.parametrize("lanes", [8, 1])
