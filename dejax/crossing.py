@@ -77,7 +77,7 @@ class CrossingConfig(NamedTuple):
         w_reg: weight of ``|θ|²``.
         w_end: weight of the terminal residual ``end_error / end_tolerance`` (rest to rest); 0 = off.
         restarts: ``input_task`` restarts a rest-to-rest task that failed from the first guess with
-            the configs of ``restarts``; False = no restarts.
+            the tries of ``restarts``; False = no restarts.
         end_tol_q, end_tol_v: success: final |q − q_end| ≤ end_tol_q [m, m, rad] and
             |q̇| ≤ end_tol_v [m/s, m/s, rad/s], elementwise.
         overshoot_tol_deg: success: α overshoots α_end by at most this [deg].
@@ -457,7 +457,8 @@ def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), thet
     squares whose Jacobian is badly conditioned (``cond(JᵀJ)`` ≈ 1e8–1e10 near the solution:
     the backbone's stiff axial mode against the slow swing), so Adam then creeps; LM's
     Gauss–Newton steps (``J`` by forward mode, 2K tangents) finish in a few tens of steps
-    instead. This is ``optimise_batch`` of one task.
+    instead. With ``cfg.adam_iter = 0`` (a continuation from a good ``theta0``), LM from the
+    start. This is ``optimise_batch`` of one task.
 
     Args:
         p: model parameters.
@@ -524,20 +525,25 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingC
             return new, new_s, val, aux.success, aux
         return _lanes.map_chunks(call, ks, b, LANES, th, st)
 
+    residuals_of = _lanes.over(res_fn, batch, b, LM_LANES)
+
+    def evaluate(ks, th):
+        r, aux = residuals_of(ks, th)
+        return np.array([rm @ rm for rm in r]), aux
+
     t0 = time.perf_counter()
     adam_iter = min(cfg.adam_iter, cfg.max_iter)
-    theta, success, iters, best, _ = _lanes.descend(
-        theta, jax.vmap(opt.init)(jnp.asarray(theta)), np.ones(b, bool), adam_step, adam_iter,
-        lambda ks, it, val, aux: record(ks, val, aux), lambda it, succ: it < adam_iter and progress(succ))
-    adam_steps = iters.copy()
-    theta = np.where(success[:, None, None], theta, best)  # LM from each failed task's best Adam iterate
+    if adam_iter > 0:
+        theta, success, iters, best, _ = _lanes.descend(
+            theta, jax.vmap(opt.init)(jnp.asarray(theta)), np.ones(b, bool), adam_step, adam_iter,
+            lambda ks, it, val, aux: record(ks, val, aux), lambda it, succ: it < adam_iter and progress(succ))
+        theta = np.where(success[:, None, None], theta, best)  # LM from each failed task's best Adam iterate
+    else:  # LM from the start (a continuation, ``restarts``): iteration 0 is a forward check
+        val, aux = evaluate(np.arange(b), theta)
+        record(np.arange(b), val, aux)
+        success, iters = np.asarray(aux.success, bool), np.zeros(b, int)
+    adam_steps = np.where(success, iters, adam_iter)
     if not success.all() and cfg.max_iter > adam_iter:
-        residuals_of = _lanes.over(res_fn, batch, b, LM_LANES)
-
-        def evaluate(ks, th):
-            r, aux = residuals_of(ks, th)
-            return np.array([rm @ rm for rm in r]), aux
-
         theta, lm_ok, lm_stop = _lm.run(theta, ~success, _lanes.over(jac_fn, batch, b, LM_LANES), evaluate,
                                         adam_iter, cfg.max_iter,
                                         lambda ks, it, acc, val, aux: record(ks, val, aux),
@@ -552,15 +558,40 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingC
 
 
 RESTART_W_END = 0.1
-"""``w_end`` of the first restart (``restarts``)."""
+"""``w_end`` of the terminal-term restart (``restarts``)."""
 
 
-def restarts(task: Task, cfg: CrossingConfig) -> list[CrossingConfig]:
-    """The configs ``input_task`` tries in turn on a task: ``cfg``; then, rest to rest (and if
-    ``cfg.restarts``), ``cfg`` with the terminal term (``w_end = RESTART_W_END``), and ``cfg`` with
-    twice the bumps and twice the steps, each from the first guess.
+class Attempt(NamedTuple):
+    """One try of ``input_task``'s restart chain (``restarts``).
 
-    The landscape is rough, and which changes reach a solution depends on the task. Measured on
+    Attributes:
+        config: its settings.
+        warm_from: the index of an earlier try whose final iterate, refitted to this basis
+            (``refit``), is the start; None: the first guess (``initial_theta``).
+    """
+
+    config: CrossingConfig
+    warm_from: int | None = None
+
+
+def refit(theta: Array, cfg_from: CrossingConfig, cfg_to: CrossingConfig) -> np.ndarray:
+    """Coefficients in ``cfg_to``'s basis whose bump sum fits ``theta``'s in ``cfg_from``'s, f64[2, K_to]
+    (least squares on ``8 K_to`` samples; exact when the bases are equal)."""
+    s = jnp.linspace(0.0, 1.0, 8 * max(cfg_from.basis, cfg_to.basis))
+    target = jnp.asarray(theta) @ _basis(cfg_from, s).T  # f64[2, S]
+    return np.asarray(jnp.linalg.lstsq(_basis(cfg_to, s), target.T)[0].T)
+
+
+def restarts(task: Task, cfg: CrossingConfig) -> list[Attempt]:
+    """The tries ``input_task`` makes on a task, in turn, until one succeeds: ``cfg``; then, rest to
+    rest (and if ``cfg.restarts``), three restarts:
+
+    1. ``cfg`` with the terminal term (``w_end = RESTART_W_END``), from the first guess;
+    2. a continuation of 1: its final iterate refitted to twice the bumps, the same loss,
+       Levenberg–Marquardt from the start for ``cfg.max_iter − cfg.adam_iter`` steps;
+    3. ``cfg`` with twice the bumps and twice the steps, from the first guess.
+
+    The landscape is rough, and which change reaches a solution depends on the task. Measured on
     the default workspace (bench_refine's cross quintics, session 9):
 
     * −17.9° → 21.8° in 2 s arrives with ``cfg`` (174 steps), but neither with the terminal
@@ -571,12 +602,18 @@ def restarts(task: Task, cfg: CrossingConfig) -> list[CrossingConfig]:
       900), with 24 bumps, a settle window of 0.2 T and end ramps of 0.05 T or 0.2 T, and
       arrives with 32 bumps (394 steps of 600).
 
-    ``w_end`` of 0.03, 1 or 10 solved none of the first two.
+    ``w_end`` of 0.03, 1 or 10 solved none of the first two. The continuation came in session 13:
+    with that session's round-off the 3 s move no longer arrived with the terminal term (300
+    steps; final state within tolerance but α overshooting α_end by ≈ 0.8°, while the loss still
+    fell), nor with 32 bumps (600). From the terminal-term try's final iterate, LM arrived in 14
+    steps with 32 bumps (47 s), and in 62 with 16.
     """
     if int(task.kind) != REST_TO_REST or not cfg.restarts:
-        return [cfg]
-    return [cfg, cfg._replace(w_end=RESTART_W_END, restarts=False),
-            cfg._replace(basis=2 * cfg.basis, max_iter=2 * cfg.max_iter, restarts=False)]
+        return [Attempt(cfg)]
+    terminal = cfg._replace(w_end=RESTART_W_END, restarts=False)
+    return [Attempt(cfg), Attempt(terminal),
+            Attempt(terminal._replace(basis=2 * cfg.basis, adam_iter=0, max_iter=cfg.max_iter - cfg.adam_iter), 1),
+            Attempt(cfg._replace(basis=2 * cfg.basis, max_iter=2 * cfg.max_iter, restarts=False))]
 
 
 def plan(p: Params, task: Task, theta: Array, cfg: CrossingConfig = CrossingConfig(),
@@ -692,9 +729,13 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[CrossingConfig], dt: float,
     chosen: list = [None] * len(tasks)
     iterations, wall = np.zeros(len(tasks), int), np.zeros(len(tasks))
     for (_, cfg, _), members in groups.items():
-        pending = members
-        for n, c in enumerate(restarts(tasks[members[0]], cfg)):
-            out = optimise_batch(p, [tasks[i] for i in pending], c, quiet=quiet)
+        pending, attempts = members, restarts(tasks[members[0]], cfg)
+        final: list[dict] = []  # per try: task → its final θ
+        for n, (c, warm) in enumerate(attempts):
+            theta0 = None if warm is None else np.stack([refit(final[warm][i], attempts[warm].config, c)
+                                                         for i in pending])
+            out = optimise_batch(p, [tasks[i] for i in pending], c, theta0, quiet=quiet)
+            final.append({i: r.theta for i, r in zip(pending, out)})
             for i, r in zip(pending, out):
                 iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
                 if n == 0 or r.success:

@@ -147,6 +147,10 @@ def test_levenberg_marquardt_recovers_a_perturbed_solution(params, fig4):
     res = crossing.optimise(params, task, cfg, theta0=start)
     assert res.success and res.adam_iterations == 0 and 0 < res.iterations <= 40
     assert res.history["loss"][-1] < res.history["loss"][0]
+    # from the stored solution itself, iteration 0 (a forward check) succeeds: no step is taken
+    at = crossing.optimise(params, task, cfg, theta0=theta)
+    assert at.success and at.iterations == 0 and len(at.history["loss"]) == 1
+    np.testing.assert_array_equal(at.theta, np.asarray(theta))
 
 
 def test_batch_equals_per_task(params, fig4):
@@ -211,32 +215,51 @@ def test_terminal_term_is_the_scaled_final_state_error(params, fig4):
 
 
 def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, monkeypatch):
-    # crossing.restarts: rest to rest, the config, then with w_end = 0.1, then with twice the bumps
-    # and steps; a sine, the config alone. input_task, with optimise_batch replaced by a stand-in that
-    # succeeds only with w_end > 0 (and returns the stored Fig. 4 solution): the second run's plan and
-    # config are kept, the third never runs, iterations and wall times add up, and the plan arrives.
+    # crossing.restarts: rest to rest, the config, then with w_end = 0.1, then a continuation of that
+    # (twice the bumps, LM only, from its final iterate), then twice the bumps and steps; a sine, the
+    # config alone. input_task, with optimise_batch replaced by a stand-in that succeeds only on the
+    # continuation (and returns its start): the tries run in order, the continuation starts from the
+    # terminal-term try's final θ refitted to 32 bumps, its plan and config are kept, the last try
+    # never runs, and iterations and wall times add up.
     task, theta = fig4
     cfg = crossing.CrossingConfig()
     tried = crossing.restarts(task, cfg)
-    assert [(c.w_end, c.basis, c.max_iter, c.restarts) for c in tried] == [
-        (0.0, 16, 300, True), (0.1, 16, 300, False), (0.0, 32, 600, False)]
-    assert crossing.restarts(task, cfg._replace(restarts=False)) == [cfg._replace(restarts=False)]
+    assert [(c.w_end, c.basis, c.adam_iter, c.max_iter, c.restarts, warm) for c, warm in tried] == [
+        (0.0, 16, 150, 300, True, None), (0.1, 16, 150, 300, False, None), (0.1, 32, 0, 150, False, 1),
+        (0.0, 32, 150, 600, False, None)]
+    assert crossing.restarts(task, cfg._replace(restarts=False)) == [(cfg._replace(restarts=False), None)]
     sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
-    assert crossing.restarts(sine, cfg) == [cfg]
-    seen = []
+    assert crossing.restarts(sine, cfg) == [(cfg, None)]
+    seen, starts = [], []
 
-    def fake_optimise_batch(p, ts, c, quiet=True):
-        seen.append(c.w_end)
-        return [crossing.CrossingResult(np.asarray(theta) * (c.w_end > 0), c.w_end > 0, 7, 5,
-                                        {"loss": np.array([c.w_end])}, 2.0) for _ in ts]
+    def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
+        seen.append((c.w_end, c.basis))
+        starts.append(theta0)
+        ok = theta0 is not None
+        th = theta0[0] if ok else np.asarray(theta) * (1.0 + len(seen))  # each try its own final θ
+        return [crossing.CrossingResult(th, ok, 7, 5, {"loss": np.array([len(seen)])}, 2.0) for _ in ts]
 
     monkeypatch.setattr(crossing, "optimise_batch", fake_optimise_batch)
     ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
     r = crossing.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
                             float(task.q_end[2]), 2.0, cfg=cfg)
-    assert seen == [0.0, 0.1] and r.iterations == 14 and r.wall_time_s == 4.0
-    assert r.path.config.w_end == 0.1 and r.history["loss"][0] == 0.1
-    assert crossing.goal_met(r.path)[0] and bool(r.report.feasible)
+    assert seen == [(0.0, 16), (0.1, 16), (0.1, 32)] and r.iterations == 21 and r.wall_time_s == 6.0
+    assert starts[0] is None and starts[1] is None and starts[2].shape == (1, 2, 32)
+    np.testing.assert_array_equal(starts[2][0], crossing.refit(3.0 * np.asarray(theta), tried[1].config,
+                                                               tried[2].config))
+    assert r.path.config == tried[2].config and r.history["loss"][0] == 3
+
+
+def test_refit_keeps_the_bump_sum(params):
+    # crossing.refit: into the same basis it is the identity (1e-12); into twice the bumps, the sum
+    # Σ θ_k φ_k of a smooth θ changes by less than 2 % of its range at 1000 times.
+    cfg, fine = crossing.CrossingConfig(), crossing.CrossingConfig(basis=32)
+    theta = np.stack([np.sin(np.linspace(0, 3, 16)), np.cos(np.linspace(0, 2, 16))])
+    np.testing.assert_allclose(crossing.refit(theta, cfg, cfg), theta, atol=1e-12)
+    s = jnp.linspace(0.0, 1.0, 1000)
+    want = theta @ np.asarray(crossing._basis(cfg, s)).T
+    got = crossing.refit(theta, cfg, fine) @ np.asarray(crossing._basis(fine, s)).T
+    assert np.abs(got - want).max() <= 0.02 * np.ptp(want)
 
 
 def test_backwards_deg():
