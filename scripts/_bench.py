@@ -16,3 +16,25 @@ def median_time(fn, repeats: int) -> float:
         jax.block_until_ready(fn())
         ts.append(time.perf_counter() - t0)
     return float(np.median(ts))
+
+
+def interleaved_medians(ways, rounds: int) -> tuple[dict, dict]:
+    """Median wall times [s] of several ways of doing the same work, timed in ``rounds`` rounds
+    that run each way in turn, so that the machine's drift falls on every way alike.
+
+    Args:
+        ways: ``(key, context manager factory, fn)`` triples; ``fn()`` runs inside the context.
+        rounds: how many times each way runs.
+
+    Returns:
+        ``({key: median s}, {key: fn()'s last result})``.
+    """
+    times: dict = {key: [] for key, _, _ in ways}
+    last: dict = {}
+    for _ in range(rounds):
+        for key, where, fn in ways:
+            with where():
+                t0 = time.perf_counter()
+                last[key] = jax.block_until_ready(fn())
+                times[key].append(time.perf_counter() - t0)
+    return {key: float(np.median(v)) for key, v in times.items()}, last

@@ -22,14 +22,13 @@ import argparse
 import contextlib
 import json
 import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import dejax
-from _bench import median_time
+from _bench import interleaved_medians
 from dejax import _lanes, crossing, io, planning, refine, workspace
 
 TRACK_TOL = 1e-4
@@ -219,30 +218,23 @@ def batch_phase(p, ws, n, cfg, out):
         print(f"timing {name} ...", flush=True)
         fb()  # compile
         fs()
-        res[name] = (median_time(fb, 3), median_time(fs, 3))
-        with one_worker():
-            res[name + "1"] = median_time(fb, 3)
+        med, _ = interleaved_medians((("batch", contextlib.nullcontext, fb), ("seq", contextlib.nullcontext, fs),
+                                      ("one", one_worker, fb)), 3)
+        res[name], res[name + "1"] = (med["batch"], med["seq"]), med["one"]
     # Whole refinements (compile first: the batch's buckets and the one-lane ones).
     refine.refine_batch(p, bspecs, cfg)
     refine.refine_batch(p, ones[0], cfg._replace(adam_iter=1, max_iter=2), theta0=np.full((1, cfg.basis), 25.0))
     with one_worker():
         refine.refine_batch(p, bspecs, cfg)
-    # Three rounds, the three ways in turn, so that the machine's drift falls on each alike.
-    whole, last = {"batch": [], "seq": [], "one": []}, {}
-    ways = (("batch", contextlib.nullcontext, lambda: refine.refine_batch(p, bspecs, cfg)),
-            ("seq", contextlib.nullcontext, lambda: [refine.refine_batch(p, o, cfg) for o in ones]),
-            ("one", one_worker, lambda: refine.refine_batch(p, bspecs, cfg)))
-    for _ in range(3):
-        for key, where, fn in ways:
-            with where():
-                t0 = time.perf_counter()
-                last[key] = fn()
-                whole[key].append(time.perf_counter() - t0)
+    med, last = interleaved_medians(
+        (("batch", contextlib.nullcontext, lambda: refine.refine_batch(p, bspecs, cfg)),
+         ("seq", contextlib.nullcontext, lambda: [refine.refine_batch(p, o, cfg) for o in ones]),
+         ("one", one_worker, lambda: refine.refine_batch(p, bspecs, cfg))), 3)
     rb, rs = last["batch"], last["seq"]
-    t_batch, t_seq, t_one = (float(np.median(whole[k])) for k in ("batch", "seq", "one"))
+    t_batch, t_seq, t_one = med["batch"], med["seq"], med["one"]
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
-             f"{cfg.dt:g} s, {steps} steps); medians of 3 runs; batched calls of {lanes} tasks ({refine.LM_LANES} "
+             f"{cfg.dt:g} s, {steps} steps); medians of 3 interleaved rounds (batched, sequential, 1 worker in turn); batched calls of {lanes} tasks ({refine.LM_LANES} "
              f"for the Jacobian), "
              f"{workers} at a time (_lanes.workers)",
              f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}   "
