@@ -588,7 +588,7 @@ def restarts(task: Task, cfg: CrossingConfig) -> list[Attempt]:
 
     1. ``cfg`` with the terminal term (``w_end = RESTART_W_END``), from the first guess;
     2. a continuation of 1: its final iterate refitted to twice the bumps, the same loss,
-       Levenberg–Marquardt from the start for ``cfg.max_iter − cfg.adam_iter`` steps;
+       Levenberg–Marquardt from the start for ``cfg.max_iter // 2`` steps (150 by default);
     3. ``cfg`` with twice the bumps and twice the steps, from the first guess.
 
     The landscape is rough, and which change reaches a solution depends on the task. Measured on
@@ -612,7 +612,7 @@ def restarts(task: Task, cfg: CrossingConfig) -> list[Attempt]:
         return [Attempt(cfg)]
     terminal = cfg._replace(w_end=RESTART_W_END, restarts=False)
     return [Attempt(cfg), Attempt(terminal),
-            Attempt(terminal._replace(basis=2 * cfg.basis, adam_iter=0, max_iter=cfg.max_iter - cfg.adam_iter), 1),
+            Attempt(terminal._replace(basis=2 * cfg.basis, adam_iter=0, max_iter=max(1, cfg.max_iter // 2)), 1),
             Attempt(cfg._replace(basis=2 * cfg.basis, max_iter=2 * cfg.max_iter, restarts=False))]
 
 

@@ -228,6 +228,7 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
         (0.0, 16, 150, 300, True, None), (0.1, 16, 150, 300, False, None), (0.1, 32, 0, 150, False, 1),
         (0.0, 32, 150, 600, False, None)]
     assert crossing.restarts(task, cfg._replace(restarts=False)) == [(cfg._replace(restarts=False), None)]
+    assert [crossing.restarts(task, cfg._replace(max_iter=m))[2].config.max_iter for m in (1, 100)] == [1, 50]
     sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
     assert crossing.restarts(sine, cfg) == [(cfg, None)]
     seen, starts = [], []
