@@ -229,6 +229,11 @@ def _basis(cfg: CrossingConfig, s: Array) -> Array:
     return jnp.exp(-0.5 * ((s[..., None] - centres) / width) ** 2)
 
 
+def _fit(cfg: CrossingConfig, s: Array, target: Array) -> Array:
+    """Least-squares coefficients f64[2, K] of ``target`` (f64[2, S], at the normalised times s) in the bumps."""
+    return jnp.linalg.lstsq(_basis(cfg, s), target.T)[0].T
+
+
 def _static_blend(task: Task, cfg: CrossingConfig, s: Array) -> Array:
     """ū(s) [N] at a normalised time s: u_start over the first ramp, u_end over the last one, a
     smoothstep between, f64[2]."""
@@ -261,7 +266,6 @@ def initial_theta(p: Params, task: Task, cfg: CrossingConfig) -> Array:
     other well needs no pull. The profiles are fitted in the basis by least squares.
     """
     s = jnp.linspace(0.0, 1.0, 8 * cfg.basis)
-    phi = _basis(cfg, s)
     off = jax.vmap(lambda si: _offset(p, task, cfg, si))(s)
     # rest to rest
     up = task.q_end[2] > task.q_start[2]
@@ -275,8 +279,7 @@ def initial_theta(p: Params, task: Task, cfg: CrossingConfig) -> Array:
     climb = climb / jnp.maximum(jnp.max(climb), 1e-30)
     sine_w = jnp.stack([climb * (d > 0), climb * (d < 0)])
     weight = jnp.where(task.kind == REST_TO_REST, rest_w, sine_w)  # f64[2, S]
-    target = weight * (PULL_PEAK - off.T)
-    return jnp.linalg.lstsq(phi, target.T)[0].T
+    return _fit(cfg, s, weight * (PULL_PEAK - off.T))
 
 
 PULL_PEAK = 1.4
@@ -542,7 +545,7 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: CrossingConfig = CrossingC
         val, aux = evaluate(np.arange(b), theta)
         record(np.arange(b), val, aux)
         success, iters = np.asarray(aux.success, bool), np.zeros(b, int)
-    adam_steps = np.where(success, iters, adam_iter)
+    adam_steps = iters.copy()
     if not success.all() and cfg.max_iter > adam_iter:
         theta, lm_ok, lm_stop = _lm.run(theta, ~success, _lanes.over(jac_fn, batch, b, LM_LANES), evaluate,
                                         adam_iter, cfg.max_iter,
@@ -578,8 +581,7 @@ def refit(theta: Array, cfg_from: CrossingConfig, cfg_to: CrossingConfig) -> np.
     """Coefficients in ``cfg_to``'s basis whose bump sum fits ``theta``'s in ``cfg_from``'s, f64[2, K_to]
     (least squares on ``8 K_to`` samples; exact when the bases are equal)."""
     s = jnp.linspace(0.0, 1.0, 8 * max(cfg_from.basis, cfg_to.basis))
-    target = jnp.asarray(theta) @ _basis(cfg_from, s).T  # f64[2, S]
-    return np.asarray(jnp.linalg.lstsq(_basis(cfg_to, s), target.T)[0].T)
+    return np.asarray(_fit(cfg_to, s, jnp.asarray(theta) @ _basis(cfg_from, s).T))
 
 
 def restarts(task: Task, cfg: CrossingConfig) -> list[Attempt]:

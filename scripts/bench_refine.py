@@ -234,8 +234,8 @@ def batch_phase(p, ws, n, cfg, out):
     t_batch, t_seq, t_one = med["batch"], med["seq"], med["one"]
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
-             f"{cfg.dt:g} s, {steps} steps); medians of 3 interleaved rounds (batched, sequential, 1 worker in turn); batched calls of {lanes} tasks ({refine.LM_LANES} "
-             f"for the Jacobian), "
+             f"{cfg.dt:g} s, {steps} steps); medians of 3 interleaved rounds (batched, sequential, 1 worker "
+             f"in turn); batched calls of {lanes} tasks ({refine.LM_LANES} for the Jacobian), "
              f"{workers} at a time (_lanes.workers)",
              f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}   "
              f"{'batched, 1 worker':>17s}"]
