@@ -67,8 +67,14 @@ def bucket(k: int, b: int) -> int:
 
 
 def take(tree, idx):
-    """The tasks ``idx`` of a stacked pytree (leading axis: task)."""
-    return jax.tree_util.tree_map(lambda x: x[idx], tree)
+    """The tasks ``idx`` of a stacked pytree (leading axis: task), as NumPy arrays.
+
+    Indexed on the host: ``np.asarray`` of a JAX array is a cached view on the CPU (one copy
+    to the host on an accelerator), and a NumPy gather costs microseconds. Indexing the JAX
+    arrays would dispatch one gather per leaf: 20 ms for a task spec's 16 leaves on the
+    2-core CPU, against 0.05 ms, paid by every call of a batch.
+    """
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], tree)
 
 
 def chunks(active: np.ndarray, b: int, lanes: int, parallel: int = 1) -> Iterator[tuple[np.ndarray, np.ndarray]]:
@@ -144,6 +150,7 @@ def descend(theta: np.ndarray, state, todo: np.ndarray, step: Callable, steps: i
         iterate of lowest finite loss (its start point if none was finite).
     """
     theta = np.array(theta, float)
+    state = jax.tree_util.tree_map(np.array, state)  # on the host: updated in place, taken with ``take``
     b = len(todo)
     running = np.array(todo, bool)
     success = np.zeros(b, bool)
@@ -162,7 +169,8 @@ def descend(theta: np.ndarray, state, todo: np.ndarray, step: Callable, steps: i
         if it < steps:
             move = ~succ
             theta[ks[move]] = np.asarray(new)[move]
-            state = jax.tree_util.tree_map(lambda s, n: s.at[ks[move]].set(np.asarray(n)[move]), state, new_state)
+            for s, n in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(new_state)):
+                s[ks[move]] = np.asarray(n)[move]
         if progress is not None:
             progress(it, success)
     return theta, success, stop, best, best_val

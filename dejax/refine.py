@@ -304,7 +304,7 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
         A ``RefineResult``. Each task stops changing at its first success.
     """
     b = int(specs.duration.shape[0])
-    steps = _steps(float(jnp.max(specs.duration)), cfg.dt)
+    steps = _steps(float(np.max(specs.duration)), cfg.dt)
     opt, step = compiled_step(p, cfg, steps)
     check = compiled_check(p, cfg, steps)
     theta = np.zeros((b, cfg.basis)) if theta0 is None else np.array(theta0, float)
@@ -321,7 +321,7 @@ def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = Refine
 
     def adam_step(ks, th, st):  # the step evaluates θ_it; a task that succeeds there is not moved
         def call(idx, t, s):
-            th_new, st_new, v, a, _ = step(jnp.asarray(t), s, _lanes.take(specs, idx), jnp.zeros(len(idx), bool))
+            th_new, st_new, v, a, _ = step(jnp.asarray(t), s, _lanes.take(specs, idx), np.zeros(len(idx), bool))
             return th_new, st_new, v, a.success, a
         return _lanes.map_chunks(call, ks, b, STEP_LANES, th, st)
 

@@ -142,3 +142,36 @@ def test_descend_stops_each_task_at_its_first_success():
     assert stop[1] == 5 and abs(theta[1, 0] - 3.0 * (1 - 0.5**5)) < 1e-12
     assert seen[0] == (0, [0, 1]) and seen[1] == (1, [1]) and theta[2, 0] == 0.0 and best_val[2] == np.inf
     assert abs(best_val[1] - (3.0 * 0.5**5) ** 2) < 1e-12
+
+
+def test_descend_keeps_each_tasks_adam_state_as_alone():
+    # Adam on (θ − c)² per task, success |θ − c| < 0.05: the tasks stop at different steps, and
+    # each one's iterates (and so its state: moments and count) match a one-task optax loop.
+    c = np.array([[1.0], [-2.0], [0.5]])
+    opt = optax.adam(0.2)
+
+    def step(ks, th, st):
+        g = 2.0 * (th - c[ks])
+        upd, st2 = jax.vmap(opt.update)(jnp.asarray(g), st)
+        val = np.sum((th - c[ks]) ** 2, axis=1)
+        return th + np.asarray(upd), st2, val, np.sqrt(val) < 0.05, val
+
+    th0 = np.zeros((3, 1))
+    theta, ok, stop, _, _ = _lanes.descend(th0, jax.vmap(opt.init)(jnp.asarray(th0)), np.ones(3, bool), step, 200,
+                                           lambda *a: None)
+    for k in range(3):
+        th, st = jnp.zeros(1), opt.init(jnp.zeros(1))
+        for it in range(201):
+            if abs(float(th[0]) - c[k, 0]) < 0.05:
+                break
+            upd, st = opt.update(2.0 * (th - c[k]), st)
+            th = th + upd
+        assert ok[k] and stop[k] == it and abs(theta[k, 0] - float(th[0])) < 1e-12, (k, stop[k], it)
+    assert len(set(stop.tolist())) == 3  # three different stops: the masked state updates are exercised
+
+
+def test_take_indexes_on_the_host():
+    tree = {"a": jnp.arange(12.0).reshape(6, 2), "b": np.arange(6)}
+    out = _lanes.take(tree, np.array([4, 1, 1]))
+    assert all(isinstance(x, np.ndarray) for x in out.values())
+    assert np.array_equal(out["a"], np.asarray(tree["a"])[[4, 1, 1]]) and list(out["b"]) == [4, 1, 1]
