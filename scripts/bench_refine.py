@@ -13,7 +13,11 @@ and, for an input-space plan, its goal (at q_end at rest; α within
 min(0.25°, 5 % of the amplitude) of a sine). Band times are warm (each step
 count is compiled once before timing); input-space times include compiling.
 
-    python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine] [--phase all|suite|batch]
+    python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine] [--phase all|suite|batch|shared]
+
+``--phase shared`` re-times only the tasks that the stored suite (``OUT.json``)
+found both a retry and the gradient method solve (22 tasks: about 30 min on the 2-core CPU,
+mostly compiling), the time-to-feasible comparison without the whole suite (about 2 h).
 """
 
 from __future__ import annotations
@@ -255,13 +259,72 @@ def batch_phase(p, ws, n, cfg, out):
     pathlib.Path(str(out) + "_batch.txt").write_text(text + "\n")
 
 
+def shared_phase(p, ws, cfg, out, rounds=3):
+    """Re-time the tasks that a retry and the gradient method both solved in the stored suite.
+
+    The suite is rebuilt from its seed and matched to ``OUT.json`` row by row (an error if the
+    workspace gives other tasks). Each task's methods run in turn, ``rounds`` times (warm: each
+    group of a step count and basis is compiled first, as in the suite); a task's time is its
+    median, and a method that no longer solves a task it solved is reported.
+    """
+    path = pathlib.Path(str(out) + ".json")
+    rows = json.loads(path.read_text())
+    tasks = suite(ws, np.random.default_rng(20261215))
+    names = [f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}" for t in tasks]
+    if names != [r["task"] for r in rows]:
+        raise SystemExit(f"{path} holds another suite than this workspace gives: run --phase suite first")
+    pick = [i for i, r in enumerate(rows) if r["gradient_ok"] and (r["random_ok"] or r["paper_ok"])]
+    specs = {i: spec_of(p, ws, tasks[i]) for i in pick}
+    keys = {i: (tasks[i][4], gradient_config(tasks[i], cfg).basis) for i in pick}
+    times = {i: {"random": [], "paper": [], "gradient": []} for i in pick}
+    changed = []
+    for key in sorted(set(keys.values())):
+        group = [i for i in pick if keys[i] == key]
+        c = gradient_config(tasks[group[0]], cfg)
+        run_random(p, specs[group[0]], key[0])  # compile, as the suite does
+        refine.refine_batch(p, refine.stack([specs[group[0]]]), c._replace(adam_iter=1, max_iter=2),
+                            theta0=np.full((1, c.basis), 25.0))
+        for i in group:
+            for _ in range(rounds):
+                for m, fn in (("random", lambda: run_random(p, specs[i], tasks[i][4])),
+                              ("paper", lambda: run_paper(p, ws, tasks[i])),
+                              ("gradient", lambda: run_gradient(p, ws, tasks[i], c))):
+                    if not rows[i][f"{m}_ok"]:
+                        continue
+                    res = fn()
+                    times[i][m].append(res[2])
+                    if not res[0]:
+                        changed.append(f"{names[i]}: {m} no longer succeeds")
+            print(f"{rows[i]['class']:14s} {names[i]:38s} " + "  ".join(
+                f"{m} {np.median(v):.3f} s" for m, v in times[i].items() if v), flush=True)
+        refine._STEP_CACHE.clear()
+        jax.clear_caches()
+    lines = [f"dejax bench_refine --phase shared: the tasks a retry and the gradient method both solved in "
+             f"{path.name}, re-timed (median of {rounds} runs each, the methods in turn)"]
+    for m in ("random", "paper"):
+        both = [i for i in pick if rows[i][f"{m}_ok"]]
+        if both:
+            tm_ = np.median([np.median(times[i][m]) for i in both])
+            tg = np.median([np.median(times[i]["gradient"]) for i in both])
+            lines.append(f"tasks {m} and gradient both solve: {len(both)}; median time-to-feasible {m} {tm_:.3f} s, "
+                         f"gradient {tg:.3f} s, ratio {tm_ / tg:.2f} (stored suite: {m} "
+                         f"{np.median([rows[i][f'{m}_s'] for i in both]):.3f} s, gradient "
+                         f"{np.median([rows[i]['gradient_s'] for i in both]):.3f} s)")
+    lines += changed or ["every method still solves every task it solved in the suite"]
+    text = "\n".join(lines)
+    print(text)
+    pathlib.Path(str(out) + "_shared.txt").write_text(text + "\n")
+    print(f"wrote {out}_shared.txt")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", help="workspace file (default: build the 200 x 200 x 400 one)")
     ap.add_argument("--out", default="data/bench_refine", help="output stem for the table and figure")
     ap.add_argument("--batch", type=int, default=100, help="tasks in the batched-vs-sequential run")
-    ap.add_argument("--phase", choices=("all", "suite", "batch"), default="all",
-                    help="run the task suite, the batched-vs-sequential run, or both (default)")
+    ap.add_argument("--phase", choices=("all", "suite", "batch", "shared"), default="all",
+                    help="run the task suite, the batched-vs-sequential run, or both (default); shared: "
+                         "re-time the tasks both methods solved in the stored suite (OUT.json)")
     args = ap.parse_args()
     p = dejax.Params()
     out = pathlib.Path(args.out)
@@ -271,6 +334,9 @@ def main():
         workspace.build_workspace(p, workspace.Grid(200, 200, 400), wpath, quiet=True)
     ws = io.read_workspace(wpath)
     cfg = refine.RefineConfig(max_iter=30)
+    if args.phase == "shared":
+        shared_phase(p, ws, cfg, out)
+        return
     if args.phase in ("all", "batch"):
         batch_phase(p, ws, args.batch, cfg, out)
     if args.phase == "batch":
