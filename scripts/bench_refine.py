@@ -63,6 +63,11 @@ def suite(ws, rng):
     return tasks
 
 
+def task_name(t):
+    """A suite task's row name in the table and ``OUT.json``."""
+    return f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}"
+
+
 def spec_of(p, ws, t):
     _, prof, a, b, T, c = t
     return planning.band_task(p, ws["q"], ws["u"], ws["stable"], prof, np.radians(a),
@@ -270,7 +275,7 @@ def shared_phase(p, ws, cfg, out, rounds=3):
     path = pathlib.Path(str(out) + ".json")
     rows = json.loads(path.read_text())
     tasks = suite(ws, np.random.default_rng(20261215))
-    names = [f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}" for t in tasks]
+    names = [task_name(t) for t in tasks]
     if names != [r["task"] for r in rows]:
         raise SystemExit(f"{path} holds another suite than this workspace gives: run --phase suite first")
     pick = [i for i, r in enumerate(rows) if r["gradient_ok"] and (r["random_ok"] or r["paper_ok"])]
@@ -310,7 +315,7 @@ def shared_phase(p, ws, cfg, out, rounds=3):
                          f"gradient {tg:.3f} s, ratio {tm_ / tg:.2f} (stored suite: {m} "
                          f"{np.median([rows[i][f'{m}_s'] for i in both]):.3f} s, gradient "
                          f"{np.median([rows[i]['gradient_s'] for i in both]):.3f} s)")
-    lines += changed or ["every method still solves every task it solved in the suite"]
+    lines += list(dict.fromkeys(changed)) or ["every method still solves every task it solved in the suite"]
     text = "\n".join(lines)
     print(text)
     pathlib.Path(str(out) + "_shared.txt").write_text(text + "\n")
@@ -362,7 +367,7 @@ def main():
             rr = run_random(p, spec, t[4])
             pp = run_paper(p, ws, t)
             gg = run_gradient(p, ws, t, c)  # every task of the group has the group's basis
-            rows[i] = {"class": t[0], "task": f"{t[1]} {t[2]:.2f} {t[3]:.2f} T={t[4]} c={t[5]:.1f}",
+            rows[i] = {"class": t[0], "task": task_name(t),
                        "basis": c.basis,
                        "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
                        "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
