@@ -97,6 +97,26 @@ def run_paper(p, ws, t):
     return ok, res.iterations, res.wall_time_s, res.report
 
 
+@contextlib.contextmanager
+def warm_group(p, spec, duration, c):
+    """Compile a group of tasks of one duration and basis (``spec`` is one of them, ``c`` its
+    refinement settings) before timing it, and drop the compiled code afterwards.
+
+    Compiled: the retry's attempt and all three refinement phases (forward check, Adam step, LM
+    Jacobian, from a correction far from feasible), so every timed run is warm. Dropped after
+    each group: all of it at once exhausted the process's memory maps (LLVM "Cannot allocate
+    memory") on this 2-core box.
+    """
+    run_random(p, spec, duration)
+    refine.refine_batch(p, refine.stack([spec]), c._replace(adam_iter=1, max_iter=2),
+                        theta0=np.full((1, c.basis), 25.0))
+    try:
+        yield
+    finally:
+        refine._STEP_CACHE.clear()
+        jax.clear_caches()
+
+
 def gradient_config(t, cfg):
     """The task's refinement settings: ``cfg`` with the correction basis ``refine.basis_for`` picks."""
     _, prof, _, b, T, _ = t
@@ -286,24 +306,20 @@ def shared_phase(p, ws, cfg, out, rounds=3):
     for key in sorted(set(keys.values())):
         group = [i for i in pick if keys[i] == key]
         c = gradient_config(tasks[group[0]], cfg)
-        run_random(p, specs[group[0]], key[0])  # compile, as the suite does
-        refine.refine_batch(p, refine.stack([specs[group[0]]]), c._replace(adam_iter=1, max_iter=2),
-                            theta0=np.full((1, c.basis), 25.0))
-        for i in group:
-            for _ in range(rounds):
-                for m, fn in (("random", lambda: run_random(p, specs[i], tasks[i][4])),
-                              ("paper", lambda: run_paper(p, ws, tasks[i])),
-                              ("gradient", lambda: run_gradient(p, ws, tasks[i], c))):
-                    if not rows[i][f"{m}_ok"]:
-                        continue
-                    res = fn()
-                    times[i][m].append(res[2])
-                    if not res[0]:
-                        changed.append(f"{names[i]}: {m} no longer succeeds")
-            print(f"{rows[i]['class']:14s} {names[i]:38s} " + "  ".join(
-                f"{m} {np.median(v):.3f} s" for m, v in times[i].items() if v), flush=True)
-        refine._STEP_CACHE.clear()
-        jax.clear_caches()
+        with warm_group(p, specs[group[0]], key[0], c):
+            for i in group:
+                for _ in range(rounds):
+                    for m, fn in (("random", lambda: run_random(p, specs[i], tasks[i][4])),
+                                  ("paper", lambda: run_paper(p, ws, tasks[i])),
+                                  ("gradient", lambda: run_gradient(p, ws, tasks[i], c))):
+                        if not rows[i][f"{m}_ok"]:
+                            continue
+                        res = fn()
+                        times[i][m].append(res[2])
+                        if not res[0]:
+                            changed.append(f"{names[i]}: {m} no longer succeeds")
+                print(f"{rows[i]['class']:14s} {names[i]:38s} " + "  ".join(
+                    f"{m} {np.median(v):.3f} s" for m, v in times[i].items() if v), flush=True)
     lines = [f"dejax bench_refine --phase shared: the tasks a retry and the gradient method both solved in "
              f"{path.name}, re-timed (median of {rounds} runs each, the methods in turn)"]
     for m in ("random", "paper"):
@@ -349,42 +365,34 @@ def main():
     rng = np.random.default_rng(20261215)
     tasks = suite(ws, rng)
     specs = [spec_of(p, ws, t) for t in tasks]
-    # Tasks run grouped by (duration, basis): each group is compiled once first, for both
-    # methods and all three refinement phases (forward check, Adam step, LM Jacobian, from a
-    # correction far from feasible), so every timed run is warm. The compiled code is dropped
-    # after each group: all of it at once exhausted the process's memory maps (LLVM "Cannot
-    # allocate memory") on this 2-core box.
+    # Tasks run grouped by (duration, basis), each group warm (``warm_group``).
     keys = [(t[4], gradient_config(t, cfg).basis) for t in tasks]
     rows = [None] * len(tasks)
     for key in sorted(set(keys)):
         group = [i for i, k in enumerate(keys) if k == key]
-        run_random(p, specs[group[0]], key[0])
         c = gradient_config(tasks[group[0]], cfg)
-        refine.refine_batch(p, refine.stack([specs[group[0]]]), c._replace(adam_iter=1, max_iter=2),
-                            theta0=np.full((1, c.basis), 25.0))
-        for i in group:
-            t, spec = tasks[i], specs[i]
-            rr = run_random(p, spec, t[4])
-            pp = run_paper(p, ws, t)
-            gg = run_gradient(p, ws, t, c)  # every task of the group has the group's basis
-            rows[i] = {"class": t[0], "task": task_name(t),
-                       "basis": c.basis,
-                       "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
-                       "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
-                       "paper_ok": pp[0], "paper_iter": pp[1], "paper_s": pp[2],
-                       "paper_margin_N": float(pp[3].margin) if not isinstance(pp[3], str) else float("nan"),
-                       "gradient_ok": gg[0], "gradient_iter": gg[1], "gradient_s": gg[2],
-                       "gradient_margin_N": float(gg[3].margin), "gradient_worst_t": float(gg[3].worst_time),
-                       "gradient_parametrization": gg[4].parametrization, "gradient_goal": gg[5],
-                       "diverged": bool(rr[3].diverged) or bool(gg[3].diverged),
-                       "gradient_loss": [float(x) for x in gg[4].history["loss"] if np.isfinite(x)]}
-            r = rows[i]
-            print(f"{r['class']:14s} {r['task']:38s} K={c.basis:2d} random {r['random_ok']!s:5s} "
-                  f"{r['random_iter']:3d} {r['random_s']:7.2f}s | paper {r['paper_ok']!s:5s} {r['paper_iter']:3d} "
-                  f"{r['paper_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} "
-                  f"{r['gradient_iter']:3d} {r['gradient_s']:7.2f}s ({r['gradient_parametrization']})", flush=True)
-        refine._STEP_CACHE.clear()
-        jax.clear_caches()
+        with warm_group(p, specs[group[0]], key[0], c):
+            for i in group:
+                t, spec = tasks[i], specs[i]
+                rr = run_random(p, spec, t[4])
+                pp = run_paper(p, ws, t)
+                gg = run_gradient(p, ws, t, c)  # every task of the group has the group's basis
+                rows[i] = {"class": t[0], "task": task_name(t),
+                           "basis": c.basis,
+                           "random_ok": rr[0], "random_iter": rr[1], "random_s": rr[2],
+                           "random_margin_N": float(rr[3].margin), "random_worst_t": float(rr[3].worst_time),
+                           "paper_ok": pp[0], "paper_iter": pp[1], "paper_s": pp[2],
+                           "paper_margin_N": float(pp[3].margin) if not isinstance(pp[3], str) else float("nan"),
+                           "gradient_ok": gg[0], "gradient_iter": gg[1], "gradient_s": gg[2],
+                           "gradient_margin_N": float(gg[3].margin), "gradient_worst_t": float(gg[3].worst_time),
+                           "gradient_parametrization": gg[4].parametrization, "gradient_goal": gg[5],
+                           "diverged": bool(rr[3].diverged) or bool(gg[3].diverged),
+                           "gradient_loss": [float(x) for x in gg[4].history["loss"] if np.isfinite(x)]}
+                r = rows[i]
+                print(f"{r['class']:14s} {r['task']:38s} K={c.basis:2d} random {r['random_ok']!s:5s} "
+                      f"{r['random_iter']:3d} {r['random_s']:7.2f}s | paper {r['paper_ok']!s:5s} {r['paper_iter']:3d} "
+                      f"{r['paper_s']:7.2f}s | gradient {r['gradient_ok']!s:5s} "
+                      f"{r['gradient_iter']:3d} {r['gradient_s']:7.2f}s ({r['gradient_parametrization']})", flush=True)
 
     # Table.
     classes = sorted({r["class"] for r in rows})
