@@ -77,6 +77,17 @@ def take(tree, idx):
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], tree)
 
 
+def stack(items: list):
+    """Pytrees stacked along a new leading axis (task), as NumPy arrays: the form ``take`` returns.
+
+    A JAX array built from a Python scalar is weakly typed, and ``jit`` compiles a weakly and a
+    strongly typed argument apart. So a batch stacked with ``jnp.stack`` and called directly,
+    and the same batch called through ``take``, compiled every refinement function twice (the
+    band step, check and Jacobian: 40 s each on the 2-core CPU). NumPy arrays are strongly typed.
+    """
+    return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)
+
+
 def chunks(active: np.ndarray, b: int, lanes: int, parallel: int = 1) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """The active task indices in calls of ``lanes`` (the last one of the rest), each padded to a
     bucket (by repeating its first task): yields ``(tasks, padded indices)``.

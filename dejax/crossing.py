@@ -447,8 +447,8 @@ class CrossingResult(NamedTuple):
 
 
 def stack(tasks: list[Task]) -> Task:
-    """Stack tasks along a new leading axis (for ``optimise_batch``)."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *tasks)
+    """Stack tasks along a new leading axis (for ``optimise_batch``), as NumPy arrays (``_lanes.stack``)."""
+    return _lanes.stack(tasks)
 
 
 def optimise(p: Params, task: Task, cfg: CrossingConfig = CrossingConfig(), theta0: Array | None = None,

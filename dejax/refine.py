@@ -214,8 +214,8 @@ class RefineResult(NamedTuple):
 
 
 def stack(specs: list[planning.TaskSpec]) -> planning.TaskSpec:
-    """Stack task specs along a new leading axis (for ``refine_batch``)."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *specs)
+    """Stack task specs along a new leading axis (for ``refine_batch``), as NumPy arrays (``_lanes.stack``)."""
+    return _lanes.stack(specs)
 
 
 def _steps(duration_s: float, dt: float) -> int:

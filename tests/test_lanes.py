@@ -175,3 +175,20 @@ def test_take_indexes_on_the_host():
     out = _lanes.take(tree, np.array([4, 1, 1]))
     assert all(isinstance(x, np.ndarray) for x in out.values())
     assert np.array_equal(out["a"], np.asarray(tree["a"])[[4, 1, 1]]) and list(out["b"]) == [4, 1, 1]
+
+
+def test_a_stacked_batch_and_its_taken_tasks_compile_once():
+    # Leaves built from Python scalars (weakly typed JAX arrays) are stacked as strongly typed NumPy
+    # arrays, the form `take` returns: a jitted call on the stacked batch and on tasks taken from it
+    # compiles one executable, not two (a weak and a strong float64 are distinct jit keys).
+    items = [{"x": jnp.asarray(1.5), "k": jnp.asarray(k)} for k in range(3)]
+    assert jax.typeof(items[0]["x"]).weak_type  # the case the test is about
+    batch = _lanes.stack(items)
+    assert all(isinstance(x, np.ndarray) for x in batch.values())
+    assert batch["x"].dtype == np.float64 and list(batch["k"]) == [0, 1, 2]
+    f = jax.jit(lambda t: t["x"] * t["k"])
+    f(batch)
+    f(_lanes.take(batch, np.array([2, 0, 1])))
+    assert f._cache_size() == 1
+    f(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items))  # what stacking with jnp.stack gave
+    assert f._cache_size() == 2
