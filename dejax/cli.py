@@ -510,6 +510,12 @@ def _compilation_cache() -> str | None:
     on a cluster with mixed nodes must not load code built for another CPU). A cache set through
     JAX's own ``JAX_COMPILATION_CACHE_DIR`` is left as it is. Returns the folder, or None if off or
     not writable (then every run compiles, as without a cache).
+
+    Every program is kept, however fast it compiled (``jax_persistent_cache_min_compile_time_secs``
+    0, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` is set). JAX's default of 1 s left out
+    the 192 small programs of a band plan's set-up (the centreline's solves run op by op), which
+    compiled again on every run: a second ``dejax plan --quintic -24.27 -15 --duration 0.5`` took
+    29–31 s, and 20–23 s with them kept (2-core CPU; the rest is tracing, which no cache saves).
     """
     import hashlib
     import os
@@ -537,6 +543,8 @@ def _compilation_cache() -> str | None:
     if not os.access(folder, os.W_OK):
         return None
     jax.config.update("jax_compilation_cache_dir", folder)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return folder
 
 

@@ -1,9 +1,11 @@
 """Shared fixtures. float64 is on as soon as dejax is imported.
 
 The test session shares one persistent XLA compilation cache (a fresh temporary
-directory, also handed to the CLI subprocesses through JAX_COMPILATION_CACHE_DIR),
-so a function compiled by one test or subprocess is not compiled again by the next:
-this keeps CI within its time budget. It never outlives the session.
+directory, made by the pytest-xdist controller and handed to its workers through
+DEJAX_TEST_XLA_CACHE, and to the CLI subprocesses through JAX_COMPILATION_CACHE_DIR),
+so a function compiled by one test, worker or subprocess is not compiled again by the
+next: this keeps CI within its time budget. It keeps every program, as ``dejax.cli``
+does (no minimum compile time), and never outlives the session.
 """
 
 import atexit
@@ -11,9 +13,13 @@ import os
 import shutil
 import tempfile
 
-_CACHE = tempfile.mkdtemp(prefix="dejax-test-xla-cache-")
-atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+if "DEJAX_TEST_XLA_CACHE" in os.environ:  # a pytest-xdist worker: the controller's cache
+    _CACHE = os.environ["DEJAX_TEST_XLA_CACHE"]
+else:
+    _CACHE = os.environ["DEJAX_TEST_XLA_CACHE"] = tempfile.mkdtemp(prefix="dejax-test-xla-cache-")
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # the small programs too (dejax.cli does the same)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -22,6 +28,7 @@ import pytest  # noqa: E402
 import dejax  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 @pytest.fixture(scope="session")
