@@ -213,3 +213,30 @@ def test_auto_reason_says_why_a_planner_was_kept():
     assert cli._auto_reason(result("band", True), "quintic", -24.0, -15.0, 0.0) == ""
     assert cli._auto_reason(result("band", False), "quintic", -24.0, -15.0, 0.0) == \
         " (the input-space planner did not succeed either)"
+
+
+def test_compilation_cache_folder_and_threshold(tmp_path, monkeypatch):
+    # dejax.cli's persistent XLA cache: a per-CPU subfolder of $DEJAX_CACHE_DIR that keeps every
+    # program (minimum compile time 0) unless JAX's own variable sets the minimum; an empty
+    # DEJAX_CACHE_DIR turns it off; a cache folder set through JAX (here: the test session's) wins.
+    import jax
+
+    session = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    assert cli._compilation_cache() == session[0]
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        monkeypatch.setenv("DEJAX_CACHE_DIR", "")
+        assert cli._compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
+        monkeypatch.setenv("DEJAX_CACHE_DIR", str(tmp_path / "c"))
+        monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+        folder = cli._compilation_cache()
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 1.0  # the user's choice stays
+        jax.config.update("jax_compilation_cache_dir", None)
+        monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+        assert cli._compilation_cache() == folder and jax.config.jax_compilation_cache_dir == folder
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+        assert (tmp_path / "c").is_dir() and folder.startswith(str(tmp_path / "c")) and len(list((tmp_path / "c").iterdir())) == 1
+    finally:
+        jax.config.update("jax_compilation_cache_dir", session[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", session[1])
