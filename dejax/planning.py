@@ -584,6 +584,10 @@ def band_centre(band: Band, x: Array) -> Array:
     return jax.vmap(chebyshev_eval, in_axes=(0, None))(band.centre, _x_of(band, x))
 
 
+_band_centres = jax.jit(jax.vmap(band_centre, in_axes=(None, 0)))
+_static_inputs = jax.jit(jax.vmap(model.static_input, in_axes=(None, 0)))
+
+
 def fit_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, lo: float, hi: float, nodes: int = 48) -> Band:
     """The centreline of the feasible band between stations ``lo < hi`` (qx, [m]).
 
@@ -623,10 +627,10 @@ def fit_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, lo: float, hi: float
                             f"({int(bad.sum())} of {len(res)} points); the workspace may not cover this range")
     cc = np.polynomial.chebyshev.chebfit(xn, q[:nodes], nodes - 1).T
     band = Band(jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(cc), jnp.asarray(0.0), jnp.asarray(0.0))
-    qm = np.asarray(jax.vmap(lambda x: band_centre(band, x))(jnp.asarray(stations[nodes:])))
+    qm = np.asarray(_band_centres(band, jnp.asarray(stations[nodes:])))
     scale = np.array([1.0, 1.0, p.Lb])
     err = float(np.abs((qm - q[nodes:]) * scale).max())
-    um = np.asarray(jax.vmap(lambda qq: model.static_input(p, qq))(jnp.asarray(q[nodes:])))
+    um = np.asarray(_static_inputs(p, jnp.asarray(q[nodes:])))
     return band._replace(interp_error=jnp.asarray(err),
                          margin=jnp.asarray(float(np.minimum(um, p.u_max - um).min())))
 
@@ -652,7 +656,7 @@ def pin_band(band: Band, points: np.ndarray, width: float) -> Pins:
     """Pins through the equilibria ``points`` (f64[P, 3]; their qx are the stations)."""
     x = np.asarray(points)[:, 0]
     phi = np.exp(-(((x[:, None] - x[None, :]) / width) ** 2))
-    delta = np.asarray(points) - np.asarray(jax.vmap(lambda s: band_centre(band, s))(jnp.asarray(x)))
+    delta = np.asarray(points) - np.asarray(_band_centres(band, jnp.asarray(x)))
     return Pins(jnp.asarray(x), jnp.asarray(np.linalg.solve(phi, delta)), jnp.asarray(width))
 
 
