@@ -82,8 +82,9 @@ def stack(items: list):
 
     A JAX array built from a Python scalar is weakly typed, and ``jit`` compiles a weakly and a
     strongly typed argument apart. So a batch stacked with ``jnp.stack`` and called directly,
-    and the same batch called through ``take``, compiled every refinement function twice (the
-    band step, check and Jacobian: 40 s each on the 2-core CPU). NumPy arrays are strongly typed.
+    and the same batch called through ``take``, compiled every refinement function twice: after
+    direct calls of the band step, check and Jacobian, a one-task ``refine_batch`` compiled them
+    again (94 s on the 2-core CPU; 1.5 s with this). NumPy arrays are strongly typed.
     """
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)
 

@@ -513,9 +513,10 @@ def _compilation_cache() -> str | None:
 
     Every program is kept, however fast it compiled (``jax_persistent_cache_min_compile_time_secs``
     0, unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` is set). JAX's default of 1 s left out
-    the 192 small programs of a band plan's set-up (the centreline's solves run op by op), which
+    192 small programs of a band plan (operations run eagerly, small jitted helpers), which
     compiled again on every run: a second ``dejax plan --quintic -24.27 -15 --duration 0.5`` took
-    29–31 s, and 20–23 s with them kept (2-core CPU; the rest is tracing, which no cache saves).
+    29–31 s, and 20–23 s with them kept (2-core CPU; most of the rest is tracing, which no cache
+    saves).
     """
     import hashlib
     import os
