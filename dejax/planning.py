@@ -523,14 +523,26 @@ def _centre_point(p: Params, qx: Array, guess: Array, iterations: int = 30) -> t
     def c(v):
         return unactuated_balance(p, q_of(v))
 
+    def r_twice(v):
+        rv = r(v)
+        return rv, rv
+
+    def grad_c(v):
+        cv, gc = jax.value_and_grad(c)(v)
+        return gc, (gc, cv)
+
+    jac_r = jax.jacfwd(r_twice, has_aux=True)  # v ↦ (∂r/∂v, r): one trace of r for both
+    hess_c = jax.jacfwd(grad_c, has_aux=True)  # v ↦ (∇²c, (∇c, c)): one trace of ∇c for all three
+
     def kkt(v, lam):
-        jr, gc = jax.jacfwd(r)(v), jax.grad(c)(v)
-        return 2.0 * jr.T @ r(v) + lam * gc, c(v), jr, gc
+        (jr, rv), (cv, gc) = jac_r(v), jax.value_and_grad(c)(v)
+        return 2.0 * jr.T @ rv + lam * gc, cv, jr, gc
 
     def step(state, _):
         v, lam = state
-        grad_l, cv, jr, gc = kkt(v, lam)
-        h = 2.0 * jr.T @ jr + lam * jax.hessian(c)(v)
+        (jr, rv), (hc, (gc, cv)) = jac_r(v), hess_c(v)
+        grad_l = 2.0 * jr.T @ rv + lam * gc
+        h = 2.0 * jr.T @ jr + lam * hc
         a = jnp.block([[h, gc[:, None]], [gc[None, :], jnp.zeros((1, 1))]])
         d = jnp.linalg.solve(a, -jnp.concatenate([grad_l, cv[None]]))
         return (v + d[:2], lam + d[2]), None
