@@ -548,8 +548,8 @@ def _centre_point(p: Params, qx: Array, guess: Array, iterations: int = 30) -> t
         return (v + d[:2], lam + d[2]), None
 
     v0 = jnp.stack([guess[0], guess[1] * p.Lb])
-    _, _, jr0, gc0 = kkt(v0, 0.0)
-    lam0 = -(2.0 * jr0.T @ r(v0)) @ gc0 / (gc0 @ gc0)
+    grad0, _, _, gc0 = kkt(v0, 0.0)  # the objective's gradient 2 (∂r/∂v)ᵀ r at v0
+    lam0 = -grad0 @ gc0 / (gc0 @ gc0)
     (v, lam), _ = jax.lax.scan(step, (v0, lam0), None, iterations)
     grad_l, cv, _, gc = kkt(v, lam)
     # Distance to the equilibrium surface [m], and stationarity in units of
