@@ -89,20 +89,50 @@ def stack(items: list):
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)
 
 
-def chunks(active: np.ndarray, b: int, lanes: int, parallel: int = 1) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """The active task indices in calls of ``lanes`` (the last one of the rest), each padded to a
-    bucket (by repeating its first task): yields ``(tasks, padded indices)``.
+PAD_LANES = 4
+"""On the CPU, a worker's last tasks are padded to their bucket only when that adds at most this many
+lanes; otherwise they are split into power-of-two calls (``chunks``). A call has a fixed cost, its
+scans' per-step overhead, of about 4–5 lanes' work: measured on the 2-core CPU, one 0.5 s
+refinement check took 51 ms alone and 9.7 ms a lane in a 32-lane call."""
 
-    Full calls first, not equal parts: 100 tasks in calls of 32 run as 32 + 32 + 32 + 4 lanes,
-    not as four parts of 25 each padded to 32 (128 lanes). With ``parallel`` calls at a time,
-    fewer tasks than ``parallel`` full calls are split so that each call has work: 5 tasks on
-    2 workers run as 3 + 2 (padded to 4 and 2).
+
+def _call_sizes(share: int, cap: int, pad: int) -> list[int]:
+    """Tasks per call for ``share`` tasks: full calls of ``cap``, then the rest padded to its bucket if
+    that adds at most ``pad`` lanes, else split off power-of-two calls until it does."""
+    sizes = [cap] * (share // cap)
+    rest = share % cap
+    while rest:
+        b = bucket(rest, cap)
+        if b - rest <= pad:
+            sizes.append(rest)
+            break
+        sizes.append(b // 2)
+        rest -= b // 2
+    return sizes
+
+
+def chunks(active: np.ndarray, b: int, lanes: int, parallel: int = 1,
+           pad: int | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The active task indices in calls of at most ``lanes``, each padded to a bucket (by repeating its
+    first task): yields ``(tasks, padded indices)``, the tasks in order, the largest calls first.
+
+    The tasks are shared out equally over ``parallel`` calls at a time, and each share runs as full
+    calls and then its rest (``_call_sizes``). With ``pad=None`` the rest is one call, padded to its
+    bucket; on the CPU ``map_chunks`` passes ``PAD_LANES``. So on one worker 100 tasks in calls of 32
+    run as 32 + 32 + 32 + 4 lanes, not as four parts of 25 each padded to 32 (128 lanes). On two they
+    run as 32 + 16 + 2 on each worker, not as 32 + 32 on one and 32 + 4 on the other, and 5 tasks
+    on two run as 3 + 2 (padded to 4 and 2).
     """
-    size = max(1, min(lanes, -(-len(active) // parallel)))
-    for i in range(0, len(active), size):
-        part = active[i:i + size]
-        k = len(part)
-        yield part, np.concatenate([part, np.full(bucket(k, min(b, lanes)) - k, part[0])])
+    cap = max(1, min(b, lanes))
+    n = len(active)
+    sizes = sorted((k for w in range(parallel)
+                    for k in _call_sizes(n // parallel + (w < n % parallel), cap, cap if pad is None else pad)),
+                   reverse=True)  # the largest first: the workers take the calls in turn and end together
+    start = 0
+    for k in sizes:
+        part = active[start:start + k]
+        start += k
+        yield part, np.concatenate([part, np.full(bucket(k, cap) - k, part[0])])
 
 
 def map_chunks(fn: Callable, ks: np.ndarray, b: int, lanes: int, *per_task):
@@ -126,7 +156,7 @@ def map_chunks(fn: Callable, ks: np.ndarray, b: int, lanes: int, *per_task):
         out = fn(ks[pos], *(take(a, pos) for a in per_task))
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(part)], out)
 
-    parts = list(chunks(np.arange(len(ks)), b, lanes, n))
+    parts = list(chunks(np.arange(len(ks)), b, lanes, n, PAD_LANES if jax.default_backend() == "cpu" else None))
     outs = list(_pool(n).map(call, parts)) if n > 1 and len(parts) > 1 else [call(c) for c in parts]
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 

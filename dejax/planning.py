@@ -77,7 +77,8 @@ def sinusoid(amp: float, freq: float, center: float = 0.0) -> TimeFn:
 
 
 def derivatives(f: TimeFn, t: Array) -> tuple[Array, Array, Array]:
-    """``(f, ḟ, f̈)`` at t by forward-mode autodiff (nested ``jax.jvp``).
+    """``(f, ḟ, f̈)`` at t by forward-mode autodiff (nested ``jax.jvp``); t may be an array of times
+    when f is elementwise in t.
 
     Forward mode, not ``jax.grad``: for a scalar function of time it needs no
     transposed pass. Measured on the 2-core CPU, 32 vmapped band plans of
@@ -210,7 +211,8 @@ def chebyshev_derivative_series(coeffs: Array) -> Array:
 
 
 def chebyshev_jet(coeffs: Array, x: Array, series: Array | None = None) -> tuple[Array, Array, Array]:
-    """``(f, f', f'')`` of ``f(x) = Σ c_k T_k(x)`` for coefficient rows ``coeffs``, f64[..., K].
+    """``(f, f', f'')`` of ``f(x) = Σ c_k T_k(x)`` for coefficient rows ``coeffs``, f64[..., K], at x of
+    any shape: f64[..., *x.shape] each.
 
     The derivative series are exact, and all three are summed in one Clenshaw
     pass, so a planner evaluates position, rate and acceleration without
@@ -219,7 +221,7 @@ def chebyshev_jet(coeffs: Array, x: Array, series: Array | None = None) -> tuple
     """
     stacked = chebyshev_derivative_series(coeffs) if series is None else series
     flat = stacked.reshape(-1, coeffs.shape[-1])
-    vals = jax.vmap(chebyshev_eval, in_axes=(0, None))(flat, x).reshape(stacked.shape[:-1])
+    vals = jax.vmap(chebyshev_eval, in_axes=(0, None))(flat, x).reshape(stacked.shape[:-1] + jnp.shape(x))
     return vals[0], vals[1], vals[2]
 
 
@@ -372,6 +374,18 @@ Jet = Callable[[Array], tuple[Array, Array, Array]]
 """``t ↦ (value, rate, acceleration)`` of the two planned coordinates, f64[2] each."""
 
 
+def _rk4_grid(duration: float, dt: float, steps: int | None) -> tuple[int, float]:
+    """The RK4 step count n and step [s]: ``round(T/dt)`` steps of dt, or ``steps`` of T/steps."""
+    if steps is None:
+        return int(round(duration / dt)), dt
+    return steps, duration / steps
+
+
+def _half_step_times(n: int, dt: float) -> Array:
+    """The 2n + 1 times RK4 needs: the steps and their midpoints, f64[2n + 1] [s]."""
+    return jnp.arange(2 * n + 1) * (0.5 * dt)
+
+
 def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration: float, dt: float,
                            xd0: float = 0.0, steps: int | None = None) -> Plan:
     """``plan_zero_dynamics`` with the planned coordinates given as a ``Jet``.
@@ -382,17 +396,21 @@ def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration:
             time derivatives.
         Others: as ``plan_zero_dynamics``.
     """
-    if steps is None:
-        n = int(round(duration / dt))
-    else:
-        n, dt = steps, duration / steps
-    ts = jnp.arange(n + 1) * dt
+    n, dt = _rk4_grid(duration, dt, steps)
     # The jet depends on t only: it is evaluated once, vmapped over the 2n + 1 times RK4 needs
     # (the steps and their midpoints), outside the sequential scan, where it was traced five
     # times per step (four stages and the sampling). Measured on the 2-core CPU: the HLO of
     # ``refine``'s forward loss fell from 1.72 to 1.44 MB (compile 10 % faster), and 96 such
     # losses of 0.5 s quintics, one after the other, from 9.7 to 6.3 s.
-    value, rate, accel = jax.vmap(jet)(jnp.arange(2 * n + 1) * (0.5 * dt))
+    return _plan_zero_dynamics_sampled(p, slave, jax.vmap(jet)(_half_step_times(n, dt)), x0, n, dt, xd0)
+
+
+def _plan_zero_dynamics_sampled(p: Params, slave: int, samples: tuple[Array, Array, Array], x0: float,
+                                n: int, dt: float, xd0: float) -> Plan:
+    """``plan_zero_dynamics_jet`` from the jet sampled at ``_half_step_times(n, dt)``: value, rate and
+    acceleration of the two planned coordinates, f64[2n + 1, 2] each."""
+    value, rate, accel = samples
+    ts = jnp.arange(n + 1) * dt
 
     def assemble(x, j):
         v, r, a = j
@@ -685,14 +703,23 @@ def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
 def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array,
                       series: Array | None = None) -> tuple[Array, Array, Array]:
     """``pinned_centre`` along a station motion ``(x, ẋ, ẍ)``: the point and its first two time
-    derivatives, f64[3] each (exact derivative series of the centreline; chain rule).
-    ``series``: ``chebyshev_derivative_series(band.centre)``, if already computed."""
+    derivatives, f64[R, ...] each for x of any shape (R = 3, the rows of ``band.centre``).
+
+    Exact: the centreline's derivative series, the pins' derivatives in closed form, and the chain
+    rule. Vectorised over x (all of a plan's times in one Clenshaw pass, time the fastest axis).
+    ``series``: ``chebyshev_derivative_series(band.centre)``, if already computed.
+    """
     k = 2.0 / (band.hi - band.lo)  # dX/dx of the Chebyshev variable
     c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x), series)
+    # Δ(x) = Σ_j w_j e_j, e_j = exp(−u_j²), u_j = (x − x_j)/width: Δ' = Σ w_j e_j (−2u_j)/width,
+    # Δ'' = Σ w_j e_j (4u_j² − 2)/width².
+    u = (jnp.asarray(x)[..., None] - pins.stations) / pins.width  # f64[..., P]
+    e = jnp.exp(-(u**2))
 
-    pin = functools.partial(_pin_offset, pins)
-    d1 = jax.jacfwd(pin)
-    g0, g1, g2 = pin(x), d1(x), jax.jacfwd(d1)(x)
+    def pin_sum(basis):  # Σ_j basis_j w_j, rows first: f64[R, ...]
+        return jnp.einsum("...p,pr->r...", basis, pins.weights)
+
+    g0, g1, g2 = pin_sum(e), pin_sum(-2.0 * u * e / pins.width), pin_sum((4.0 * u**2 - 2.0) * e / pins.width**2)
     f1, f2 = k * c1 + g1, k * k * c2 + g2  # d/dx and d²/dx² of the pinned centreline
     return c0 + g0, f1 * xd, f2 * xd**2 + f1 * xdd
 
@@ -708,20 +735,25 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
     Args:
         p: model parameters.
         band, pins: from ``fit_band`` and ``pin_band``.
-        station_fn: the station x(t) [m] (a quintic or sinusoid in qx).
-        qy_hump: correction added to qy [m] (``hump_fn``).
+        station_fn: the station x(t) [m] (a quintic or sinusoid in qx), elementwise in t.
+        qy_hump: correction added to qy [m] (``hump_fn``), elementwise in t.
         qx0, qxd0: qx [m] and q̇x [m/s] at t = 0.
         duration, dt: T and the RK4 step [s].
         steps: see ``plan_zero_dynamics``.
     """
-    series = chebyshev_derivative_series(band.centre)  # once, outside the time loop
-
-    def jet(t):
-        centre = pinned_centre_jet(band, pins, *derivatives(station_fn, t), series)
-        # (qy, α) of the centreline, with the hump on qy, for each derivative order
-        return tuple(c[1:] + jnp.stack([h, 0.0]) for c, h in zip(centre, derivatives(qy_hump, t)))
-
-    return plan_zero_dynamics_jet(p, 0, jet, qx0, duration, dt, qxd0, steps)
+    n, dt = _rk4_grid(duration, dt, steps)
+    t = _half_step_times(n, dt)
+    # All 2n + 1 times at once (``station_fn`` and ``qy_hump`` are elementwise in t), and only the
+    # (qy, α) rows: qx is left to eq. (6). So Clenshaw runs with time as the fastest axis; vmapped
+    # per time, time had been the leading axis and the 9 series the fastest. Measured on the 2-core
+    # CPU (0.5 s plans, 2000 steps, medians of 5): the jet of 32 vmapped plans took 97–101 ms
+    # before and 23 ms after; the whole plan 245–376 → 177–186 ms in 32 lanes and 32–34 → 18–19 ms
+    # alone (two rounds, interleaved); the plans are equal to 2.5e-14 N.
+    rows = band._replace(centre=band.centre[1:]), pins._replace(weights=pins.weights[:, 1:])
+    centre = pinned_centre_jet(*rows, *derivatives(station_fn, t))  # f64[2, 2n + 1] each
+    hump = derivatives(qy_hump, t)
+    samples = tuple(jnp.stack([c[0] + h, c[1]], axis=-1) for c, h in zip(centre, hump))
+    return _plan_zero_dynamics_sampled(p, 0, samples, qx0, n, dt, qxd0)
 
 
 # --------------------------------------------------------------------------

@@ -23,9 +23,25 @@ def test_chunks_fill_full_calls_and_pad_the_rest_to_a_power_of_two():
 def test_chunks_split_a_small_batch_over_the_workers():
     parts = list(_lanes.chunks(np.array([3, 9, 11, 40, 41]), 100, 32, parallel=2))
     assert [list(t) for t, _ in parts] == [[3, 9, 11], [40, 41]] and [len(i) for _, i in parts] == [4, 2]
-    parts = list(_lanes.chunks(np.arange(100), 100, 32, parallel=2))  # enough for full calls: as before
-    assert [len(t) for t, _ in parts] == [32, 32, 32, 4]
     assert [len(t) for t, _ in _lanes.chunks(np.arange(3), 100, 32, parallel=8)] == [1, 1, 1]
+
+
+def test_chunks_share_a_batch_equally_over_the_workers():
+    # 100 tasks on two workers, calls of 32: 32 + 16 + 2 lanes each (the rest split, since padding
+    # 18 tasks to 32 would add 14 lanes, more than pad = 4), the largest calls first, so that two
+    # workers taking the calls in turn end with 50 lanes each. The tasks stay in order.
+    parts = list(_lanes.chunks(np.arange(100), 100, 32, parallel=2, pad=4))
+    assert [len(t) for t, _ in parts] == [32, 32, 16, 16, 2, 2] and all(len(t) == len(i) for t, i in parts)
+    assert np.array_equal(np.concatenate([t for t, _ in parts]), np.arange(100))
+    load = [0, 0]
+    for t, i in parts:  # what two threads taking the next call when free would run
+        load[load.index(min(load))] += len(i)
+    assert load == [50, 50]
+    # A rest within pad of its bucket is padded: 70 tasks on two are 32 + 3 (padded to 4) each;
+    # without pad it is one padded call per share, as on an accelerator.
+    assert [len(i) for _, i in _lanes.chunks(np.arange(70), 70, 32, parallel=2, pad=4)] == [32, 32, 4, 4]
+    assert [len(i) for _, i in _lanes.chunks(np.arange(100), 100, 32, parallel=2)] == [32, 32, 32, 32]
+    assert [len(i) for _, i in _lanes.chunks(np.arange(84), 84, 32, pad=4)] == [32, 32, 16, 4]
 
 
 def test_map_chunks_on_workers_equals_one_worker(monkeypatch):

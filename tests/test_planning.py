@@ -195,6 +195,10 @@ def test_pinned_centre_jet_matches_autodiff(params, ws):
     got, want = np.array(got), np.array(want)  # [time, order, coordinate]
     scale = np.abs(want).max(axis=(0, 2), keepdims=True)  # per derivative order
     assert (np.abs(got - want) <= 1e-10 * scale).all()
+    # Vectorised over time, as plan_band evaluates it (f64[coordinate, time] per order).
+    ts = jnp.array([0.0, 0.37, 1.1, 2.0])
+    vec = np.array(planning.pinned_centre_jet(band, pins, *planning.derivatives(xf, ts))).transpose(2, 0, 1)
+    assert (np.abs(vec - want) <= 1e-10 * scale).all()
 
 
 def test_band_beats_paper_where_the_qy_fit_fails(params, ws):
