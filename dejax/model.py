@@ -288,7 +288,11 @@ def mass_matrix(p: Params) -> Array:
 
 def damping_matrix(p: Params, q: Array) -> Array:
     """``D(q) = c_DE JᵀJ + diag(d_x, d_y, d_α)``, symmetric PSD: f64[3, 3]."""
-    J = actuation_jacobian(p, q)
+    return _damping(p, actuation_jacobian(p, q))
+
+
+def _damping(p: Params, J: Array) -> Array:
+    """``damping_matrix`` from ``J(q)``, f64[2, 3], already evaluated."""
     return p.c_DE * mm(J.T, J) + jnp.diag(jnp.array([p.d_x, p.d_y, p.d_alpha]))
 
 
@@ -423,7 +427,19 @@ def inverse_mass(p: Params) -> Array:
 
 def bias_force(p: Params, q: Array, qd: Array) -> Array:
     """The input-free forces of eq. (1), ``h = D(q) q̇ + G(q)`` [N, N, N m]: f64[3]."""
-    return mm(damping_matrix(p, q), qd) + generalized_force(p, q)
+    return bias_force_at(p, actuation_jacobian(p, q), q, qd)
+
+
+def bias_force_at(p: Params, J: Array, q: Array, qd: Array) -> Array:
+    """``bias_force`` with ``J(q)``, f64[2, 3], already evaluated (the same arithmetic).
+
+    For callers that need J as well: XLA does not merge the repeated evaluations of J inside a
+    vmapped function. Measured on the 2-core CPU, a plan's samples (eq. 6's q̈ of the slave,
+    the input and the reference at the 2001 samples of a 0.5 s plan) took 51 → 30 ms in 32
+    vmapped plans and 2.1 → 1.5 ms alone with J evaluated once (minimums of 15, both ways in
+    one process). Inside a scan it can be the other way (``planning._slave_acceleration``).
+    """
+    return mm(_damping(p, J), qd) + generalized_force(p, q)
 
 
 def forward_dynamics(p: Params, q: Array, qd: Array, u: Array) -> Array:
@@ -438,8 +454,12 @@ def inverse_dynamics(p: Params, q: Array, qd: Array, qdd: Array) -> Array:
     the least-squares input.
     """
     J = actuation_jacobian(p, q)
-    f = mm(mass_matrix(p), qdd) + bias_force(p, q, qd)
-    return solve_2x2(mm(J, J.T), mm(J, f))
+    return inverse_dynamics_at(p, J, bias_force_at(p, J, q, qd), qdd)
+
+
+def inverse_dynamics_at(p: Params, J: Array, h: Array, qdd: Array) -> Array:
+    """``inverse_dynamics`` from ``J(q)`` and ``h = D q̇ + G`` already evaluated: f64[2] [N]."""
+    return solve_2x2(mm(J, J.T), mm(J, mm(mass_matrix(p), qdd) + h))
 
 
 # --------------------------------------------------------------------------

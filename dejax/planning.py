@@ -330,10 +330,19 @@ def _slave_acceleration(p: Params, slave: int, q: Array, qd: Array, qdd_planned:
     ``q̈_s = −(J0ᵀ(M q̈ + D q̇ + G) without the slave term) / (J0_s M_ss)``;
     ``qdd_planned`` holds the planned accelerations (its slave entry is ignored).
     """
-    j0 = annihilator(p, q)
+    # J is evaluated here and again inside bias_force, as two expressions: inside the zero-dynamics
+    # scan XLA then fuses each into its consumer. Sharing one J made a one-task plan slower on the
+    # 2-core CPU (15–17 → 23 ms, 0.5 s, minimums of 15), since the scan's per-step kernels set its time.
+    return _slave_acceleration_at(p, slave, model.actuation_jacobian(p, q), model.bias_force(p, q, qd),
+                                  qdd_planned)
+
+
+def _slave_acceleration_at(p: Params, slave: int, J: Array, h: Array, qdd_planned: Array) -> Array:
+    """``_slave_acceleration`` from ``J(q)`` and ``h = D q̇ + G`` already evaluated."""
+    j0 = jnp.cross(J[0], J[1])  # annihilator
     mdiag = jnp.array([p.m, p.m, p.Jp])
     acc = qdd_planned.at[slave].set(0.0)
-    rest = model.mm(j0, mdiag * acc + model.bias_force(p, q, qd))
+    rest = model.mm(j0, mdiag * acc + h)
     return -rest / (j0[slave] * mdiag[slave])
 
 
@@ -437,12 +446,15 @@ def _plan_zero_dynamics_sampled(p: Params, slave: int, samples: tuple[Array, Arr
                           (begin, mids, end))
     xs = jnp.concatenate([xs, xN[None]])
 
-    def sample(x, j):
+    def sample(x, j):  # J and h once, for the slave's q̈ and for step 4
         q, qd, qdd = assemble(x, j)
-        return q, qd, qdd.at[slave].set(_slave_acceleration(p, slave, q, qd, qdd))
+        J, dJ = _jacobian_and_rate(p, q, qd)
+        h = model.bias_force_at(p, J, q, qd)
+        qdd = qdd.at[slave].set(_slave_acceleration_at(p, slave, J, h, qdd))
+        return (q, qd, qdd) + _step_4(p, q, qd, qdd, J, dJ, h)
 
-    q, qd, qdd = jax.vmap(sample)(xs, at_steps)
-    return _plan_from_samples(p, ts, q, qd, qdd)
+    q, qd, qdd, u, z, zad, zadd = jax.vmap(sample)(xs, at_steps)
+    return Plan(ts, q, qd, qdd, u, z, control.Reference(z[:, :2], zad, zadd))
 
 
 def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float, dt: float,
@@ -451,14 +463,24 @@ def plan(p: Params, alpha_fn: TimeFn, qy_fn: TimeFn, qx0: float, duration: float
     return plan_zero_dynamics(p, (None, qy_fn, alpha_fn), qx0, duration, dt, qxd0)
 
 
+def _jacobian_and_rate(p: Params, q: Array, qd: Array) -> tuple[Array, Array]:
+    """``J(q)`` and ``J̇ = dJ/dt`` along q̇, f64[2, 3] each (one forward-mode pass)."""
+    return jax.jvp(lambda x: model.actuation_jacobian(p, x), (q,), (qd,))
+
+
+def _step_4(p: Params, q: Array, qd: Array, qdd: Array, J: Array, dJ: Array,
+            h: Array) -> tuple[Array, Array, Array, Array]:
+    """Step 4 of Algorithm 2 at one sample: ``u``, ``z``, ``ża = J q̇``, ``z̈a = J q̈ + J̇ q̇``."""
+    u = model.inverse_dynamics_at(p, J, h, qdd)
+    z = jnp.concatenate([model.actuator_lengths(p, q), q[2:]])
+    return u, z, model.mm(J, qd), model.mm(J, qdd) + model.mm(dJ, qd)
+
+
 def _plan_from_samples(p: Params, ts: Array, q: Array, qd: Array, qdd: Array) -> Plan:
     """Step 4 of Algorithm 2 on sampled ``q, q̇, q̈``: the open-loop input, z and the actuated reference."""
     def at(qq, qqd, qqdd):
-        J = model.actuation_jacobian(p, qq)
-        _, dJ = jax.jvp(lambda x: model.actuation_jacobian(p, x), (qq,), (qqd,))
-        u = model.inverse_dynamics(p, qq, qqd, qqdd)
-        z = jnp.concatenate([model.actuator_lengths(p, qq), qq[2:]])
-        return u, z, model.mm(J, qqd), model.mm(J, qqdd) + model.mm(dJ, qqd)
+        J, dJ = _jacobian_and_rate(p, qq, qqd)
+        return _step_4(p, qq, qqd, qqdd, J, dJ, model.bias_force_at(p, J, qq, qqd))
 
     u, z, zad, zadd = jax.vmap(at)(q, qd, qdd)
     return Plan(ts, q, qd, qdd, u, z, control.Reference(z[:, :2], zad, zadd))
