@@ -210,16 +210,15 @@ def chebyshev_derivative_series(coeffs: Array) -> Array:
     return jnp.stack([coeffs, d1, d1 @ Dt])
 
 
-def chebyshev_jet(coeffs: Array, x: Array, series: Array | None = None) -> tuple[Array, Array, Array]:
+def chebyshev_jet(coeffs: Array, x: Array) -> tuple[Array, Array, Array]:
     """``(f, f', f'')`` of ``f(x) = Σ c_k T_k(x)`` for coefficient rows ``coeffs``, f64[..., K], at x of
     any shape: f64[..., *x.shape] each.
 
     The derivative series are exact, and all three are summed in one Clenshaw
     pass, so a planner evaluates position, rate and acceleration without
-    nested autodiff through the loop. ``series`` may pass
-    ``chebyshev_derivative_series(coeffs)`` in, computed once outside a time loop.
+    nested autodiff through the loop.
     """
-    stacked = chebyshev_derivative_series(coeffs) if series is None else series
+    stacked = chebyshev_derivative_series(coeffs)
     flat = stacked.reshape(-1, coeffs.shape[-1])
     vals = jax.vmap(chebyshev_eval, in_axes=(0, None))(flat, x).reshape(stacked.shape[:-1] + jnp.shape(x))
     return vals[0], vals[1], vals[2]
@@ -314,7 +313,11 @@ class Plan(NamedTuple):
 
 def annihilator(p: Params, q: Array) -> Array:
     """``J0 = J₁ × J₂``: a right annihilator of J (``J J0 = 0``), f64[3]."""
-    J = model.actuation_jacobian(p, q)
+    return _annihilator_of(model.actuation_jacobian(p, q))
+
+
+def _annihilator_of(J: Array) -> Array:
+    """``annihilator`` from ``J(q)``, f64[2, 3], already evaluated."""
     return jnp.cross(J[0], J[1])
 
 
@@ -332,14 +335,15 @@ def _slave_acceleration(p: Params, slave: int, q: Array, qd: Array, qdd_planned:
     """
     # J is evaluated here and again inside bias_force, as two expressions: inside the zero-dynamics
     # scan XLA then fuses each into its consumer. Sharing one J made a one-task plan slower on the
-    # 2-core CPU (15–17 → 23 ms, 0.5 s, minimums of 15), since the scan's per-step kernels set its time.
+    # 2-core CPU (15–17 → 23 ms, 0.5 s, minimums of 15, two runs each way), since the scan's per-step
+    # kernels set its time.
     return _slave_acceleration_at(p, slave, model.actuation_jacobian(p, q), model.bias_force(p, q, qd),
                                   qdd_planned)
 
 
 def _slave_acceleration_at(p: Params, slave: int, J: Array, h: Array, qdd_planned: Array) -> Array:
     """``_slave_acceleration`` from ``J(q)`` and ``h = D q̇ + G`` already evaluated."""
-    j0 = jnp.cross(J[0], J[1])  # annihilator
+    j0 = _annihilator_of(J)
     mdiag = jnp.array([p.m, p.m, p.Jp])
     acc = qdd_planned.at[slave].set(0.0)
     rest = model.mm(j0, mdiag * acc + h)
@@ -712,9 +716,15 @@ def pin_band(band: Band, points: np.ndarray, width: float) -> Pins:
     return Pins(jnp.asarray(x), jnp.asarray(np.linalg.solve(phi, delta)), jnp.asarray(width))
 
 
+def _pin_gaussians(pins: Pins, x: Array) -> tuple[Array, Array]:
+    """``u_j = (x − x_j)/width`` and ``e_j = exp(−u_j²)`` at stations x [m] of any shape: f64[..., P] each."""
+    u = (jnp.asarray(x)[..., None] - pins.stations) / pins.width
+    return u, jnp.exp(-(u**2))
+
+
 def _pin_offset(pins: Pins, x: Array) -> Array:
-    """The pins' correction ``Δ(x) = Σ_j w_j exp(−((x − x_j)/width)²)`` at station x [m], f64[3]."""
-    return model.mm(jnp.exp(-(((x - pins.stations) / pins.width) ** 2)), pins.weights)
+    """The pins' correction ``Δ(x) = Σ_j w_j e_j`` at station x [m], f64[3] (``_pin_gaussians``)."""
+    return model.mm(_pin_gaussians(pins, x)[1], pins.weights)
 
 
 def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
@@ -722,21 +732,17 @@ def pinned_centre(band: Band, pins: Pins, x: Array) -> Array:
     return band_centre(band, x) + _pin_offset(pins, x)
 
 
-def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array,
-                      series: Array | None = None) -> tuple[Array, Array, Array]:
+def pinned_centre_jet(band: Band, pins: Pins, x: Array, xd: Array, xdd: Array) -> tuple[Array, Array, Array]:
     """``pinned_centre`` along a station motion ``(x, ẋ, ẍ)``: the point and its first two time
     derivatives, f64[R, ...] each for x of any shape (R = 3, the rows of ``band.centre``).
 
     Exact: the centreline's derivative series, the pins' derivatives in closed form, and the chain
     rule. Vectorised over x (all of a plan's times in one Clenshaw pass, time the fastest axis).
-    ``series``: ``chebyshev_derivative_series(band.centre)``, if already computed.
     """
     k = 2.0 / (band.hi - band.lo)  # dX/dx of the Chebyshev variable
-    c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x), series)
-    # Δ(x) = Σ_j w_j e_j, e_j = exp(−u_j²), u_j = (x − x_j)/width: Δ' = Σ w_j e_j (−2u_j)/width,
-    # Δ'' = Σ w_j e_j (4u_j² − 2)/width².
-    u = (jnp.asarray(x)[..., None] - pins.stations) / pins.width  # f64[..., P]
-    e = jnp.exp(-(u**2))
+    c0, c1, c2 = chebyshev_jet(band.centre, _x_of(band, x))
+    # Δ' = Σ w_j e_j (−2u_j)/width, Δ'' = Σ w_j e_j (4u_j² − 2)/width² (``_pin_gaussians``).
+    u, e = _pin_gaussians(pins, x)
 
     def pin_sum(basis):  # Σ_j basis_j w_j, rows first: f64[R, ...]
         return jnp.einsum("...p,pr->r...", basis, pins.weights)
