@@ -13,11 +13,13 @@ and, for an input-space plan, its goal (at q_end at rest; α within
 min(0.25°, 5 % of the amplitude) of a sine). Band times are warm (each step
 count is compiled once before timing); input-space times include compiling.
 
-    python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine] [--phase all|suite|batch|shared]
+    python scripts/bench_refine.py [--workspace WS.h5] [--out data/bench_refine] [--phase all|suite|batch|shared|recheck]
 
 ``--phase shared`` re-times only the tasks that the stored suite (``OUT.json``)
 found both a retry and the gradient method solve (22 tasks: about 30 min on the 2-core CPU,
 mostly compiling), the time-to-feasible comparison without the whole suite (about 2 h).
+``--phase recheck`` runs the gradient method alone on the stored suite and reports every task
+whose outcome changed: the success target on the current code, without the retries.
 """
 
 from __future__ import annotations
@@ -107,9 +109,16 @@ def warm_group(p, spec, duration, c):
     each group: all of it at once exhausted the process's memory maps (LLVM "Cannot allocate
     memory") on this 2-core box.
     """
-    run_random(p, spec, duration)
-    refine.refine_batch(p, refine.stack([spec]), c._replace(adam_iter=1, max_iter=2),
-                        theta0=np.full((1, c.basis), 25.0))
+    with fresh_caches():
+        run_random(p, spec, duration)
+        refine.refine_batch(p, refine.stack([spec]), c._replace(adam_iter=1, max_iter=2),
+                            theta0=np.full((1, c.basis), 25.0))
+        yield
+
+
+@contextlib.contextmanager
+def fresh_caches():
+    """Drop the compiled code of a group of tasks when it is done (``warm_group`` says why)."""
     try:
         yield
     finally:
@@ -292,12 +301,7 @@ def shared_phase(p, ws, cfg, out, rounds=3):
     group of a step count and basis is compiled first, as in the suite); a task's time is its
     median, and a method that no longer solves a task it solved is reported.
     """
-    path = pathlib.Path(str(out) + ".json")
-    rows = json.loads(path.read_text())
-    tasks = suite(ws, np.random.default_rng(20261215))
-    names = [task_name(t) for t in tasks]
-    if names != [r["task"] for r in rows]:
-        raise SystemExit(f"{path} holds another suite than this workspace gives: run --phase suite first")
+    path, rows, tasks, names = stored_suite(ws, out)
     pick = [i for i, r in enumerate(rows) if r["gradient_ok"] and (r["random_ok"] or r["paper_ok"])]
     specs = {i: spec_of(p, ws, tasks[i]) for i in pick}
     keys = {i: (tasks[i][4], gradient_config(tasks[i], cfg).basis) for i in pick}
@@ -338,14 +342,64 @@ def shared_phase(p, ws, cfg, out, rounds=3):
     print(f"wrote {out}_shared.txt")
 
 
+def stored_suite(ws, out):
+    """``(path, rows, tasks, names)``: the stored rows of ``OUT.json`` and the seeded suite's tasks and
+    their names, matched row by row (an error if the workspace gives other tasks)."""
+    path = pathlib.Path(str(out) + ".json")
+    rows = json.loads(path.read_text())
+    tasks = suite(ws, np.random.default_rng(20261215))
+    names = [task_name(t) for t in tasks]
+    if names != [r["task"] for r in rows]:
+        raise SystemExit(f"{path} holds another suite than this workspace gives: run --phase suite first")
+    return path, rows, tasks, names
+
+
+def recheck_phase(p, ws, cfg, out):
+    """Run the gradient method alone on every task of the stored suite, and report each task whose
+    success or parametrization differs from ``OUT.json``: the success target re-checked on the current
+    code without the retries (about 30 min on the 2-core CPU instead of 2 h). Times include compiling."""
+    path, rows, tasks, names = stored_suite(ws, out)
+    keys = [(t[4], gradient_config(t, cfg).basis) for t in tasks]
+    now = [None] * len(tasks)
+    for key in sorted(set(keys)):
+        group = [i for i, k in enumerate(keys) if k == key]
+        with fresh_caches():
+            for i in group:
+                ok, it, s, rep, r, note = run_gradient(p, ws, tasks[i], gradient_config(tasks[i], cfg))
+                now[i] = (ok, r.parametrization, it, s, float(rep.margin), note)
+                print(f"{rows[i]['class']:14s} {names[i]:38s} gradient {ok!s:5s} {it:4d} {s:7.2f}s "
+                      f"({r.parametrization}; stored: {rows[i]['gradient_ok']}, {rows[i]['gradient_parametrization']}, "
+                      f"{rows[i]['gradient_iter']} steps)", flush=True)
+    solvable = [i for i, r in enumerate(rows) if r["gradient_ok"] or r["random_ok"] or r["paper_ok"]]
+    lines = [f"dejax bench_refine --phase recheck: the gradient method (refine.auto_task) alone on the "
+             f"{len(tasks)} tasks of {path.name}, against its stored rows",
+             f"gradient success: {sum(n[0] for n in now)}/{len(tasks)} (stored: "
+             f"{sum(r['gradient_ok'] for r in rows)}/{len(tasks)}); on the {len(solvable)} tasks some method "
+             f"solved in the suite: {sum(now[i][0] for i in solvable)}/{len(solvable)}"]
+    for c in sorted({r["class"] for r in rows}):
+        idx = [i for i, r in enumerate(rows) if r["class"] == c]
+        lines.append(f"  {c:14s} {sum(now[i][0] for i in idx)}/{len(idx)} (stored "
+                     f"{sum(rows[i]['gradient_ok'] for i in idx)}; random {sum(rows[i]['random_ok'] for i in idx)}, "
+                     f"paper {sum(rows[i]['paper_ok'] for i in idx)})")
+    changed = [f"  {names[i]}: now {n[0]} in {n[1]} ({n[2]} steps{', ' + n[5] if n[5] else ''}), stored "
+               f"{rows[i]['gradient_ok']} in {rows[i]['gradient_parametrization']} ({rows[i]['gradient_iter']} steps)"
+               for i, n in enumerate(now) if (n[0], n[1]) != (rows[i]["gradient_ok"], rows[i]["gradient_parametrization"])]
+    lines += (["tasks whose outcome changed:"] + changed) if changed else ["every task has its stored outcome"]
+    text = "\n".join(lines)
+    print(text)
+    pathlib.Path(str(out) + "_recheck.txt").write_text(text + "\n")
+    print(f"wrote {out}_recheck.txt")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", help="workspace file (default: build the 200 x 200 x 400 one)")
     ap.add_argument("--out", default="data/bench_refine", help="output stem for the table and figure")
     ap.add_argument("--batch", type=int, default=100, help="tasks in the batched-vs-sequential run")
-    ap.add_argument("--phase", choices=("all", "suite", "batch", "shared"), default="all",
+    ap.add_argument("--phase", choices=("all", "suite", "batch", "shared", "recheck"), default="all",
                     help="run the task suite, the batched-vs-sequential run, or both (default); shared: "
-                         "re-time the tasks both methods solved in the stored suite (OUT.json)")
+                         "re-time the tasks both methods solved in the stored suite (OUT.json); recheck: run "
+                         "the gradient method alone on the stored suite and report what changed")
     args = ap.parse_args()
     p = dejax.Params()
     out = pathlib.Path(args.out)
@@ -355,8 +409,8 @@ def main():
         workspace.build_workspace(p, workspace.Grid(200, 200, 400), wpath, quiet=True)
     ws = io.read_workspace(wpath)
     cfg = refine.RefineConfig(max_iter=30)
-    if args.phase == "shared":
-        shared_phase(p, ws, cfg, out)
+    if args.phase in ("shared", "recheck"):
+        (shared_phase if args.phase == "shared" else recheck_phase)(p, ws, cfg, out)
         return
     if args.phase in ("all", "batch"):
         batch_phase(p, ws, args.batch, cfg, out)
