@@ -361,15 +361,17 @@ def recheck_phase(p, ws, cfg, out):
     path, rows, tasks, names = stored_suite(ws, out)
     keys = [(t[4], gradient_config(t, cfg).basis) for t in tasks]
     now = [None] * len(tasks)
+    log = []
     for key in sorted(set(keys)):
         group = [i for i, k in enumerate(keys) if k == key]
         with fresh_caches():
             for i in group:
                 ok, it, s, rep, r, note = run_gradient(p, ws, tasks[i], gradient_config(tasks[i], cfg))
                 now[i] = (ok, r.parametrization, it, s, float(rep.margin), note)
-                print(f"{rows[i]['class']:14s} {names[i]:38s} gradient {ok!s:5s} {it:4d} {s:7.2f}s "
-                      f"({r.parametrization}; stored: {rows[i]['gradient_ok']}, {rows[i]['gradient_parametrization']}, "
-                      f"{rows[i]['gradient_iter']} steps)", flush=True)
+                log.append(f"{rows[i]['class']:14s} {names[i]:38s} gradient {ok!s:5s} {it:4d} {s:7.2f}s "
+                           f"({r.parametrization}; stored: {rows[i]['gradient_ok']}, "
+                           f"{rows[i]['gradient_parametrization']}, {rows[i]['gradient_iter']} steps)")
+                print(log[-1], flush=True)
     solvable = [i for i, r in enumerate(rows) if r["gradient_ok"] or r["random_ok"] or r["paper_ok"]]
     lines = [f"dejax bench_refine --phase recheck: the gradient method (refine.auto_task) alone on the "
              f"{len(tasks)} tasks of {path.name}, against its stored rows",
@@ -387,7 +389,7 @@ def recheck_phase(p, ws, cfg, out):
     lines += (["tasks whose outcome changed:"] + changed) if changed else ["every task has its stored outcome"]
     text = "\n".join(lines)
     print(text)
-    pathlib.Path(str(out) + "_recheck.txt").write_text(text + "\n")
+    pathlib.Path(str(out) + "_recheck.txt").write_text("\n".join(lines[:1] + log + lines[1:]) + "\n")
     print(f"wrote {out}_recheck.txt")
 
 
