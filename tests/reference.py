@@ -64,7 +64,13 @@ def sympy_gz_functions(p):
 
 
 def zero_dynamics_relative_residual(p, pl):
-    """max over samples of |J0ᵀ(M q̈ + D q̇ + G)| / (|J0| |M q̈ + D q̇ + G|) along a plan (eq. 6)."""
+    """max over samples of |J0ᵀ f| / (|J0| max(|f|, F)) along a plan (eq. 6), f = M q̈ + D q̇ + G.
+
+    F is the DEA force scale ``model.force_scale`` (Σ|A0 W'(λ_i)|, a few newtons): the forces
+    that cancel inside G. Relative to |f| alone the measure is round-off over round-off where
+    f = Jᵀu vanishes: at the 0 V pose (u = 0) |f| is 2e-13 N and |J0ᵀ f|/|J0| 6e-18 N, which
+    gave 1.5e-17 or 3e-5 with G's terms summed in two orders.
+    """
     import jax
     import jax.numpy as jnp
 
@@ -73,7 +79,7 @@ def zero_dynamics_relative_residual(p, pl):
     def rel(q, qd, qdd):
         f = model.mass_matrix(p) @ qdd + model.damping_matrix(p, q) @ qd + model.generalized_force(p, q)
         j0 = planning.annihilator(p, q)
-        return jnp.abs(j0 @ f) / (jnp.linalg.norm(j0) * jnp.linalg.norm(f))
+        return jnp.abs(j0 @ f) / (jnp.linalg.norm(j0) * jnp.maximum(jnp.linalg.norm(f), model.force_scale(p, q)))
 
     return float(jax.vmap(rel)(pl.q, pl.qd, pl.qdd).max())
 

@@ -84,7 +84,7 @@ MOVES = {"paper": side_move, "band": band_move}
 
 @pytest.mark.parametrize("par", ["paper", "band"])
 def test_zero_dynamics_residual_along_plan(params, ws, par):
-    # J0ᵀ(M q̈ + D q̇ + G) ≤ 1e-8 relative to |J0|·|M q̈ + D q̇ + G| at every sample.
+    # J0ᵀ(M q̈ + D q̇ + G) ≤ 1e-8 relative to |J0|·max(|M q̈ + D q̇ + G|, DEA force scale) at every sample.
     pl, *_ = MOVES[par](params, ws, -15.0, 1.0)
     assert zero_dynamics_relative_residual(params, pl) < 1e-8
 
