@@ -386,19 +386,6 @@ def solve_2x2(a: Array, b: Array) -> Array:
     return jnp.stack([a[1, 1] * b[0] - a[0, 1] * b[1], a[0, 0] * b[1] - a[1, 0] * b[0]]) / det
 
 
-def generalized_force_at(p: Params, J: Array, q: Array) -> Array:
-    """``G(q)`` from ``J(q)``, f64[2, 3], already evaluated: ``∇(V_b + m g qy) + Jᵀ A0 W'(λ)`` [N, N, N m].
-
-    The chain rule on ``V_DEA(l_DE(q))`` with ``∂l_DE/∂q = J``: the DEA part needs only the tensions
-    at the lengths, not a reverse pass through the kinematics, and equals ``generalized_force`` to
-    round-off (tests check both against SymPy). Measured on the 2-core CPU, a refinement check
-    (plan and closed loop of a 0.5 s quintic, 2000 steps) with it in ``bias_force_at`` took 163–167
-    ms against 196–250 ms in 32 lanes, and 31–33 against 31–42 ms alone (minimums of 9, two
-    rounds each way, separate processes).
-    """
-    return passive_force(p, q) + mm(J.T, dea_tensions(p, q))
-
-
 def static_input(p: Params, q: Array) -> Array:
     """Input that holds q at rest, ``u = (J Jᵀ)⁻¹ J G(q)`` [N]: f64[2] (exact on the equilibrium set)."""
     J = actuation_jacobian(p, q)
@@ -452,7 +439,7 @@ def bias_force_at(p: Params, J: Array, q: Array, qd: Array) -> Array:
     vmapped plans and 2.1 → 1.5 ms alone with J evaluated once (minimums of 15, both ways in
     one process). Inside a scan it can be the other way (``planning._slave_acceleration``).
     """
-    return mm(_damping(p, J), qd) + generalized_force_at(p, J, q)
+    return mm(_damping(p, J), qd) + generalized_force(p, q)
 
 
 def forward_dynamics(p: Params, q: Array, qd: Array, u: Array) -> Array:

@@ -30,17 +30,12 @@ def test_generalized_force_matches_sympy_gradient(params, sym, rng):
     # the force scale (max |component|, a few newtons).
     x, V, _ = sym
     grad = sp.lambdify(x, [sp.diff(V, xi) for xi in x], "numpy")
-    # The chain-rule form from J (generalized_force_at, used by the rollouts) as well, and the two
-    # forms against each other to 1e-12 of that scale (round-off of ≈ 2.5 N pre-tensions).
     G = jax.jit(jax.vmap(lambda q: model.generalized_force(params, q)))
-    G_at = jax.jit(jax.vmap(lambda q: model.generalized_force_at(params, model.actuation_jacobian(params, q), q)))
     qs = random_q(rng, 30)
-    ours, ours_at = np.asarray(G(jnp.array(qs))), np.asarray(G_at(jnp.array(qs)))
+    ours = np.asarray(G(jnp.array(qs)))
     ref = np.array([grad(*q) for q in qs])
     scale = np.abs(ref).max(axis=1, keepdims=True)
     assert np.max(np.abs(ours - ref) / scale) < 1e-9
-    assert np.max(np.abs(ours_at - ref) / scale) < 1e-9
-    assert np.max(np.abs(ours_at - ours) / scale) < 1e-12
 
 
 def test_jacobian_matches_finite_differences(params, rng):
