@@ -366,8 +366,8 @@ def recheck_phase(p, ws, cfg, out):
         group = [i for i, k in enumerate(keys) if k == key]
         with fresh_caches():
             for i in group:
-                ok, it, s, rep, r, note = run_gradient(p, ws, tasks[i], gradient_config(tasks[i], cfg))
-                now[i] = (ok, r.parametrization, it, s, float(rep.margin), note)
+                ok, it, s, _, r, note = run_gradient(p, ws, tasks[i], gradient_config(tasks[i], cfg))
+                now[i] = (ok, r.parametrization, it, note)
                 log.append(f"{rows[i]['class']:14s} {names[i]:38s} gradient {ok!s:5s} {it:4d} {s:7.2f}s "
                            f"({r.parametrization}; stored: {rows[i]['gradient_ok']}, "
                            f"{rows[i]['gradient_parametrization']}, {rows[i]['gradient_iter']} steps)")
@@ -383,7 +383,7 @@ def recheck_phase(p, ws, cfg, out):
         lines.append(f"  {c:14s} {sum(now[i][0] for i in idx)}/{len(idx)} (stored "
                      f"{sum(rows[i]['gradient_ok'] for i in idx)}; random {sum(rows[i]['random_ok'] for i in idx)}, "
                      f"paper {sum(rows[i]['paper_ok'] for i in idx)})")
-    changed = [f"  {names[i]}: now {n[0]} in {n[1]} ({n[2]} steps{', ' + n[5] if n[5] else ''}), stored "
+    changed = [f"  {names[i]}: now {n[0]} in {n[1]} ({n[2]} steps{', ' + n[3] if n[3] else ''}), stored "
                f"{rows[i]['gradient_ok']} in {rows[i]['gradient_parametrization']} ({rows[i]['gradient_iter']} steps)"
                for i, n in enumerate(now) if (n[0], n[1]) != (rows[i]["gradient_ok"], rows[i]["gradient_parametrization"])]
     lines += (["tasks whose outcome changed:"] + changed) if changed else ["every task has its stored outcome"]
