@@ -4,7 +4,8 @@ Importing dejax switches JAX to float64 (see ``dejax._config``).
 """
 
 from . import _config  # noqa: F401
-from . import collocated, control, model, simulate
+from . import control, model, simulate
+from .model import collocated
 from .control import Gains, Reference, pfl_input
 from .model import Params, ParamsError, load_params, save_params
 

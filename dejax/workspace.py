@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import collocated, model
+from . import model
+from .model import collocated
 from .model import Array, Params
 
 

@@ -4,7 +4,8 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from dejax import collocated, model
+from dejax import model
+from dejax.model import collocated
 from conftest import random_q
 
 

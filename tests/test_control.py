@@ -5,7 +5,8 @@ import jax
 import jax.numpy as jnp
 from scipy.integrate import solve_ivp
 
-from dejax import collocated, control, simulate, workspace
+from dejax import control, simulate, workspace
+from dejax.model import collocated
 from dejax.simulate import DEFAULT_DT
 
 

@@ -21,8 +21,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import model
-from .model import Array, Params, mm
+from . import _dynamics as model
+from ._params import Array, Params
+from ._dynamics import mm
 
 
 def z_of_q(p: Params, q: Array) -> Array:

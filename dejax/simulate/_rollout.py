@@ -26,8 +26,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import control, model
-from .model import Array, Params
+from .. import control, model
+from ..model import Array, Params
 
 DEFAULT_DT = 1e-4
 """Default integration and control step [s] (10 kHz)."""

@@ -17,8 +17,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from . import __version__
-from .model import Params, ParamsError, params_from_dict
+from .. import __version__
+from ..model import Params, ParamsError, params_from_dict
 
 EQUILIBRIA_FIELDS = {
     # name: (trailing shape, dtype)
@@ -206,7 +206,7 @@ def input_plan_of_dicts(task: dict, theta, config: dict) -> tuple:
     """
     import jax.numpy as jnp
 
-    from . import crossing
+    from .. import crossing
 
     t = crossing.Task(**{k: jnp.asarray(v, float) for k, v in task.items()})
     cfg = {k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()}
@@ -234,7 +234,7 @@ def read_input_plan(path: str | os.PathLike) -> tuple:
 
 def _write_result(f, params: Params, result, method: str) -> None:
     """One planned and tracked trajectory into an HDF5 group (design.md §4 layout)."""
-    from .model import voltage_from_input
+    from ..model import voltage_from_input
 
     pl, cl = result.plan, result.closed_loop
     f["t"] = np.asarray(pl.t)
@@ -308,7 +308,7 @@ def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: l
     ``parametrization`` (``band`` or ``input``), ``iterations``, ``tracking_max``,
     ``u_min``, ``u_max``, ``margin``.
     """
-    from .refine import succeeded
+    from ..refine import succeeded
 
     def write(f):
         write_header(f, params)

@@ -28,8 +28,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import model
-from .model import Array, Params, mm
+from .. import model
+from ..model import Array, Params, mm
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,7 +7,7 @@ import contextlib
 import pathlib
 import sys
 
-from . import __version__
+from .. import __version__
 
 
 class UserError(Exception):
@@ -22,7 +22,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _load_params(path):
-    from . import model
+    from .. import model
 
     if path is None:
         return model.Params()
@@ -35,7 +35,7 @@ def _load_params(path):
 @contextlib.contextmanager
 def _user_errors():
     """Turn the library's validation errors into one-line user errors."""
-    from . import io, model, planning, workspace
+    from .. import io, model, planning, workspace
 
     try:
         yield
@@ -44,7 +44,7 @@ def _user_errors():
 
 
 def _grid(args):
-    from . import workspace
+    from .. import workspace
 
     n1, n2, na = args.grid
     try:
@@ -63,7 +63,7 @@ def _shard(text):
 
 
 def cmd_workspace(args) -> int:
-    from . import workspace
+    from .. import workspace
 
     p = _load_params(args.params)
     grid = _grid(args)
@@ -85,7 +85,7 @@ def _counts_line(c: dict) -> str:
 
 
 def cmd_merge(args) -> int:
-    from . import workspace
+    from .. import workspace
 
     with _user_errors():
         counts = workspace.merge_workspaces(args.shards, args.out)
@@ -96,7 +96,7 @@ def cmd_merge(args) -> int:
 
 
 def cmd_plot_workspace(args) -> int:
-    from . import io, plots
+    from .. import io, plots
 
     with _user_errors():
         io.check_writable(args.out)
@@ -121,7 +121,7 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
     """Run one planning task; angles in degrees, frequency in Hz."""
     import numpy as np
 
-    from . import planning, refine
+    from .. import planning, refine
 
     task = _task_rad(profile, a, b, duration, center)
     _, a, b, _, center = task
@@ -144,7 +144,7 @@ def _plan_task(p, ws, profile, a, b, duration, center, max_iter, seed, parametri
                         "use --method random with --parametrization paper")
     with _user_errors():
         if method == "gradient":
-            from . import crossing
+            from .. import crossing
 
             iters = refine.max_iter_override(max_iter)
             band_cfg, input_cfg = refine.batch_config([task], **iters), refine.input_config(task, **iters)
@@ -166,7 +166,7 @@ def _summary_row(case, r, p) -> str:
         return f"{case:44s} {'False':>8s} {r.iterations:>5d}   zero dynamics diverged (qx blew up); no finite plan"
     ok, note = bool(r.report.feasible), ""
     if r.parametrization == "input":
-        from . import crossing
+        from .. import crossing
 
         met, note = crossing.goal_met(r.path)
         ok, note = ok and met, "  " + note
@@ -181,7 +181,7 @@ SUMMARY_HEADER = (f"{'case':44s} {'feasible':>8s} {'iter':>5s} {'max |dq| cl':>1
 
 def _auto_reason(r, profile, a, b, center) -> str:
     """Why ``--parametrization auto`` kept the planner it did (angles in degrees)."""
-    from . import refine
+    from .. import refine
 
     if r.parametrization == "input":
         profile, a, b, _, center = _task_rad(profile, a, b, 0.0, center)
@@ -192,7 +192,7 @@ def _auto_reason(r, profile, a, b, center) -> str:
 
 
 def cmd_plan(args) -> int:
-    from . import io, plots
+    from .. import io, plots
 
     p = _load_params(args.params)
     if args.duration is not None and not args.duration > 0:
@@ -216,7 +216,7 @@ def cmd_plan(args) -> int:
             raise UserError(f"sine frequency {b!r} must be > 0 Hz")
     r = _plan_task(p, ws, profile, a, b, args.duration, center, args.max_iter, args.seed, args.parametrization,
                    args.method, args.quiet)
-    from .control import Gains
+    from ..control import Gains
 
     with _user_errors():
         io.write_trajectory(args.out, p, r, args.method, Gains().to_dict(),
@@ -280,7 +280,7 @@ def _plan_batch(args, p) -> int:
     the input-space planner across the straight pose and where the band fails); one HDF5 for all."""
     import time
 
-    from . import io, refine
+    from .. import io, refine
 
     if args.method != "gradient" or args.parametrization not in ("band", "auto"):
         raise UserError("--batch plans by gradient (--method gradient) with --parametrization auto (the "
@@ -324,7 +324,7 @@ def cmd_reproduce(args) -> int:
 
     import numpy as np
 
-    from . import io, model, plots, workspace
+    from .. import io, model, plots, workspace
 
     out = pathlib.Path(args.out)
     try:
@@ -351,7 +351,7 @@ def cmd_reproduce(args) -> int:
               f"{int((~st).sum())} unstable; all stable where |alpha| >= 5 deg: {bool(st[abs(deg) >= 5].all())}")
         print(f"  wrote {ws_path} and {fig}")
     # Algorithm 2 in both parametrizations, on the same cases.
-    from .control import Gains
+    from ..control import Gains
 
     cases = [
         ("Fig. 4: quintic -24.27 -> +24.27 deg", "quintic", (-24.27, 24.27), 2.0, 0.0, "fig4"),
@@ -387,7 +387,7 @@ def cmd_reproduce(args) -> int:
               "does not. Planned in task space, the crossings (Figs. 4-5) leave U in both: every zero "
               "dynamics is unstable near the straight pose for all u in U (README, 'Crossing the middle'). "
               "'input' plans the DEA inputs inside U and takes q from the forward dynamics:")
-        from . import crossing
+        from .. import crossing
 
         for label, r in input_results.items():
             met, note = crossing.goal_met(r.path)
@@ -413,7 +413,7 @@ REPRODUCE_GRID = (200, 200, 400)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .planning import PARAMETRIZATIONS
+    from ..planning import PARAMETRIZATIONS
 
     ap = _Parser(
         prog="dejax",
@@ -557,7 +557,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     _compilation_cache()
     try:
-        from . import _lanes
+        from .. import _lanes
 
         try:
             _lanes.env_workers()  # DEJAX_WORKERS is checked before any work starts
