@@ -8,28 +8,7 @@ import pathlib
 import sys
 
 from .. import __version__
-
-
-class UserError(Exception):
-    """Bad input from the user: reported in one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``dejax CMD: error: ...``, exit 2); ``--help`` shows usage."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-
-
-def _load_params(path):
-    from .. import model
-
-    if path is None:
-        return model.Params()
-    try:
-        return model.load_params(path)
-    except model.ParamsError as exc:
-        raise UserError(str(exc)) from None
+from ._common import UserError, load_params_arg, _Parser
 
 
 @contextlib.contextmanager
@@ -65,7 +44,7 @@ def _shard(text):
 def cmd_workspace(args) -> int:
     from .. import workspace
 
-    p = _load_params(args.params)
+    p = load_params_arg(args.params)
     grid = _grid(args)
     with _user_errors():
         counts = workspace.build_workspace(p, grid, args.out, refine=args.refine, shard=args.shard,
@@ -194,7 +173,7 @@ def _auto_reason(r, profile, a, b, center) -> str:
 def cmd_plan(args) -> int:
     from .. import io, plots
 
-    p = _load_params(args.params)
+    p = load_params_arg(args.params)
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration {args.duration!r} must be > 0 s")
     if args.max_iter is not None and args.max_iter < 0:
@@ -499,7 +478,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out", help="output directory (default ./out)")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
+    for module in _command_modules():
+        module.register(sub)
     return ap
+
+
+def _command_modules() -> list:
+    """Modules that add further commands: each has ``register(subparsers)``."""
+    return []
 
 
 def _compilation_cache() -> str | None:

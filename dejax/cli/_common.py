@@ -1,0 +1,28 @@
+"""What every ``dejax`` command shares: one-line user errors and the argument parser class."""
+
+from __future__ import annotations
+
+import argparse
+
+
+class UserError(Exception):
+    """Bad input from the user: reported in one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``dejax CMD: error: ...``, exit 2); ``--help`` shows usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def load_params_arg(path):
+    """The ``--params`` file as ``Params`` (the defaults when None); a bad file is a ``UserError``."""
+    from .. import model
+
+    if path is None:
+        return model.Params()
+    try:
+        return model.load_params(path)
+    except model.ParamsError as exc:
+        raise UserError(str(exc)) from None
