@@ -1,19 +1,20 @@
-"""Figures, drawn headless with matplotlib (Agg) and saved to files."""
+"""Figures saved to files.
+
+Drawn on ``matplotlib.figure.Figure`` objects without pyplot, so importing or
+calling these never changes the caller's matplotlib backend or opens a window.
+"""
 
 from __future__ import annotations
 
-import matplotlib
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from matplotlib.figure import Figure
+import numpy as np
 
 STABLE, UNSTABLE = "tab:blue", "tab:red"
 
 
 def _save(fig, path) -> None:
     fig.savefig(path, dpi=130, bbox_inches="tight")
-    plt.close(fig)
 
 
 def plot_workspace(ws, path, title: str | None = None) -> None:
@@ -25,7 +26,7 @@ def plot_workspace(ws, path, title: str | None = None) -> None:
     q, u, st = ws["q"], ws["u"], ws["stable"].astype(bool)
     deg = np.degrees(q[:, 2])
     mm = 1e3 * q[:, :2]
-    fig = plt.figure(figsize=(13, 9))
+    fig = Figure(figsize=(13, 9))
     ax = fig.add_subplot(2, 2, 1, projection="3d")
     for mask, col, lab in ((st, STABLE, "stable"), (~st, UNSTABLE, "unstable")):
         ax.scatter(mm[mask, 0], mm[mask, 1], deg[mask], s=4, c=col, label=f"{lab} ({mask.sum()})")
@@ -57,7 +58,8 @@ def plot_trajectory(result, params, path, title: str | None = None) -> None:
     pl, cl = result.plan, result.closed_loop
     t = np.asarray(pl.t)
     q, qc = np.asarray(pl.q), np.asarray(cl.q)
-    fig, axs = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    fig = Figure(figsize=(12, 9))
+    axs = fig.subplots(3, 2, sharex=True)
     scale = [(1e3, "qx [mm]"), (1e3, "qy [mm]"), (180 / np.pi, "α [deg]")]
     for k, (s, lab) in enumerate(scale):
         ax = axs[k, 0]
@@ -103,7 +105,8 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> None:
     plan) against gradient iteration (log scale)."""
     labels = {"violation": "planned-input violation [û²]", "settle": "settle error (scaled)"}
     second = "violation" if "violation" in history else "settle"
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    fig = Figure(figsize=(9, 3.2))
+    ax = fig.subplots(1, 2)
     for a, key, label in ((ax[0], "loss", "loss"), (ax[1], second, labels[second])):
         v = np.asarray(history[key], float)
         a.semilogy(np.arange(len(v)), np.where(v > 0, v, np.nan), marker=".")
