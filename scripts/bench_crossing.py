@@ -7,16 +7,16 @@ plans exactly those tasks with ``dejax.crossing`` (``--parametrization
 input``; Adam, then Levenberg–Marquardt) and tracks each with the PFL closed
 loop. Success is the same as in bench_refine (u in U at every sample, and the
 saturated closed loop within 1e-4 of the plan) *and* the input-space plan's
-own goal: a quintic arrives at q_end at rest (``crossing.arrived``); a sine
+own goal: a quintic arrives at q_end at rest (``input_space.arrived``); a sine
 keeps α within the config's tolerance of the requested sinusoid
-(``crossing.default_config``: min(0.25°, 5 % of the amplitude); bumps at most 1/12 s apart).
+(``input_space.default_config``: min(0.25°, 5 % of the amplitude); bumps at most 1/12 s apart).
 
     python scripts/bench_crossing.py --workspace W.h5 [--suite data/bench_refine.json] [--out data/bench_crossing]
 
 W.h5 must be the workspace bench_refine used (``dejax reproduce``'s).
 
 ``--phase batch`` instead times batched input-space planning against sequential
-(``crossing.optimise_batch``, ``crossing.input_batch``) on seeded 2 s cross
+(``input_space.optimise_batch``, ``input_space.input_batch``) on seeded 2 s cross
 quintics between random stable equilibria of the two sides: one Adam step and
 one Levenberg–Marquardt Jacobian per lane count (medians of 3), and whole
 ``input_batch`` runs against ``input_task`` one task after the other
@@ -36,7 +36,8 @@ import numpy as np
 
 import dejax
 from _bench import median_time
-from dejax import crossing, io
+from dejax import io
+from dejax.planning import input_space
 
 THRESHOLD = 1e-4
 """Closed-loop max task-space error for success [m, rad], as in bench_refine."""
@@ -57,18 +58,18 @@ def batch_phase(p, ws, lanes: list[int], whole: int, out: pathlib.Path) -> None:
     n = max(max(lanes), whole)
     moves = [("quintic", np.radians(float(rng.choice(left))), np.radians(float(rng.choice(right))), 2.0, 0.0)
              for _ in range(n)]
-    cfg = crossing.default_config("quintic", 0.0, 2.0)
-    tasks = [crossing.task_of(p, ws["q"], ws["u"], ws["stable"], *m) for m in moves]
-    steps = crossing._steps(2.0, cfg.dt)
-    opt, step, _, jac = crossing._compiled(p, cfg, steps)
+    cfg = input_space.default_config("quintic", 0.0, 2.0)
+    tasks = [input_space.task_of(p, ws["q"], ws["u"], ws["stable"], *m) for m in moves]
+    steps = input_space._steps(2.0, cfg.dt)
+    opt, step, _, jac = input_space._compiled(p, cfg, steps)
     lines = [f"dejax bench_crossing, batched against sequential: 2 s cross quintics ({steps} RK4 steps of "
              f"{cfg.dt:g} s, K = {cfg.basis} bumps per input); medians of 3",
              f"{'lanes':>5s} {'Adam step s':>12s} {'per task ms':>12s} {'speed-up':>9s} {'LM Jacobian s':>14s} "
              f"{'per task ms':>12s} {'speed-up':>9s}"]
     base = None
     for k in lanes:
-        batch = crossing.stack(tasks[:k])
-        th = jnp.stack([crossing.initial_theta(p, t, cfg) for t in tasks[:k]])
+        batch = input_space.stack(tasks[:k])
+        th = jnp.stack([input_space.initial_theta(p, t, cfg) for t in tasks[:k]])
         state = jax.vmap(opt.init)(th)
         ts = []
         for fn in (lambda: step(th, state, batch)[2], lambda: jac(th, batch)[0]):
@@ -81,13 +82,13 @@ def batch_phase(p, ws, lanes: list[int], whole: int, out: pathlib.Path) -> None:
     if whole:
         wsa = (ws["q"], ws["u"], ws["stable"])
         t0 = time.perf_counter()
-        rb = crossing.input_batch(p, *wsa, moves[:whole], [cfg] * whole)
+        rb = input_space.input_batch(p, *wsa, moves[:whole], [cfg] * whole)
         t_batch = time.perf_counter() - t0
         t0 = time.perf_counter()
-        rs = [crossing.input_task(p, *wsa, *m, cfg) for m in moves[:whole]]
+        rs = [input_space.input_task(p, *wsa, *m, cfg) for m in moves[:whole]]
         t_seq = time.perf_counter() - t0
         def ok(r):
-            return crossing.goal_met(r.path)[0] and bool(r.report.feasible)
+            return input_space.goal_met(r.path)[0] and bool(r.report.feasible)
 
         lines.append(f"whole input_batch of {whole} tasks {t_batch:.1f} s, input_task one after the other "
                      f"{t_seq:.1f} s: {t_seq / t_batch:.1f}x (one run each, compiling included in both; "
@@ -131,18 +132,18 @@ def main() -> None:
     results, curves = [], []
     for r in rows:
         profile, a, b, T, c = parse(r["task"])
-        cfg = crossing.default_config(profile, np.radians(a) if profile == "sine" else 0.0, T)
-        res = crossing.input_task(p, ws["q"], ws["u"], ws["stable"], profile, np.radians(a),
+        cfg = input_space.default_config(profile, np.radians(a) if profile == "sine" else 0.0, T)
+        res = input_space.input_task(p, ws["q"], ws["u"], ws["stable"], profile, np.radians(a),
                                   b if profile == "sine" else np.radians(b), T, np.radians(c), cfg,
                                   quiet=args.quiet)
-        met, note = crossing.goal_met(res.path)
+        met, note = input_space.goal_met(res.path)
         ok = bool(res.report.feasible) and res.closed_loop_u_ok and res.tracking_max < THRESHOLD and met
         results.append(dict(cls=r["class"], task=r["task"], ok=ok, goal=met, iterations=res.iterations,
                             wall_s=res.wall_time_s, u_min=float(res.report.u_min), u_max=float(res.report.u_max),
                             tracking_max=res.tracking_max, note=note))
         t = np.asarray(res.plan.t)
         curves.append((t, np.degrees(np.asarray(res.plan.q[:, 2])),
-                       np.degrees(np.asarray(crossing.alpha_reference(res.path.task, res.plan.t)))
+                       np.degrees(np.asarray(input_space.alpha_reference(res.path.task, res.plan.t)))
                        if profile == "sine" else None, np.asarray(res.plan.u) / p.u_max))
         lines.append(f"{r['class']:14s} {r['task']:34s} {str(ok):>5s} {str(met):>5s} {res.iterations:5d} "
                      f"{res.wall_time_s:7.1f} {float(res.report.u_min):8.4f} {float(res.report.u_max):8.4f} "

@@ -5,7 +5,7 @@ random stable equilibria within each side and across the unstable middle,
 durations 0.5–3 s, and sinusoids of several amplitudes, centres and
 frequencies. Three methods: the paper's own planner with its random retry
 (``parametrization="paper"``: qy = P10(α) + hump), the same retry in the band
-parametrization, and the gradient method, ``refine.auto_task`` (``dejax plan``'s default): band refinement, and
+parametrization, and the gradient method, ``planning.auto_task`` (``dejax plan``'s default): band refinement, and
 the input-space planner (``dejax.crossing``) for a task across the straight
 pose or one the band refinement does not solve. Success: planned u in U at
 every sample (dt = 1e-4 s), closed-loop max task-space error < 1e-4 (m, rad)
@@ -35,7 +35,9 @@ import numpy as np
 
 import dejax
 from _bench import interleaved_medians
-from dejax import _lanes, crossing, io, planning, refine, workspace
+from dejax import io, planning, workspace
+from dejax.planning import input_space, refinement
+from dejax._optimise import lanes as _lanes
 
 TRACK_TOL = 1e-4
 RETRY_MAX_ITER = 50  # the CLI default of --method random
@@ -111,7 +113,7 @@ def warm_group(p, spec, duration, c):
     """
     with fresh_caches():
         run_random(p, spec, duration)
-        refine.refine_batch(p, refine.stack([spec]), c._replace(adam_iter=1, max_iter=2),
+        refinement.refine_batch(p, refinement.stack([spec]), c._replace(adam_iter=1, max_iter=2),
                             theta0=np.full((1, c.basis), 25.0))
         yield
 
@@ -122,24 +124,24 @@ def fresh_caches():
     try:
         yield
     finally:
-        refine._STEP_CACHE.clear()
+        refinement._STEP_CACHE.clear()
         jax.clear_caches()
 
 
 def gradient_config(t, cfg):
-    """The task's refinement settings: ``cfg`` with the correction basis ``refine.basis_for`` picks."""
+    """The task's refinement settings: ``cfg`` with the correction basis ``refinement.basis_for`` picks."""
     _, prof, _, b, T, _ = t
-    return cfg._replace(basis=refine.basis_for(prof, T, b if prof == "sine" else 0.0))
+    return cfg._replace(basis=refinement.basis_for(prof, T, b if prof == "sine" else 0.0))
 
 
 def run_gradient(p, ws, t, cfg):
-    """``refine.auto_task`` (``dejax plan``'s default): band refinement, or the input-space planner for a
+    """``planning.auto_task`` (``dejax plan``'s default): band refinement, or the input-space planner for a
     task across the straight pose or one the band refinement does not solve."""
     _, prof, a, b, T, c = t
-    r = refine.auto_task(p, ws["q"], ws["u"], ws["stable"], prof, np.radians(a),
+    r = planning.auto_task(p, ws["q"], ws["u"], ws["stable"], prof, np.radians(a),
                          np.radians(b) if prof == "quintic" else b, T, np.radians(c), cfg)
-    note = crossing.goal_met(r.path)[1] if r.parametrization == "input" else ""
-    return refine.succeeded(r, TRACK_TOL), int(r.iterations), r.wall_time_s, r.report, r, note
+    note = input_space.goal_met(r.path)[1] if r.parametrization == "input" else ""
+    return planning.succeeded(r, TRACK_TOL), int(r.iterations), r.wall_time_s, r.report, r, note
 
 
 def figure(rows, classes, path):
@@ -173,7 +175,7 @@ def figure(rows, classes, path):
     a2.set_ylabel("gradient (auto_task) wall time [s]")
     a2.legend(fontsize=8)
     fig.suptitle("bench_refine: the random hump retry (paper's and band parametrizations) against gradient "
-                 "planning\n(refine.auto_task: band refinement, input space across the middle or where it fails)",
+                 "planning\n(planning.auto_task: band refinement, input space across the middle or where it fails)",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -199,8 +201,8 @@ def batch_phase(p, ws, n, cfg, out):
     units of work ``refine_batch`` is made of, on n lanes against n one-lane
     calls; and whole ``refine_batch`` runs (each task stops at its own first
     success, so one slow task sets the batched time). Batched as the library
-    runs it: ``refine.STEP_LANES`` tasks per check or Adam call and
-    ``refine.LM_LANES`` per Jacobian, ``_lanes.workers()`` calls at a time; and
+    runs it: ``refinement.STEP_LANES`` tasks per check or Adam call and
+    ``refinement.LM_LANES`` per Jacobian, ``_lanes.workers()`` calls at a time; and
     again on one worker, which separates the lanes' gain from the threads'.
     """
     rng = np.random.default_rng(20261216)
@@ -211,12 +213,12 @@ def batch_phase(p, ws, n, cfg, out):
     for i in range(n):
         a, b = rng.choice(pool[i % 2], 2, replace=False)
         singles.append(spec_of(p, ws, ("batch", "quintic", float(a), float(b), 0.5, 0.0)))
-    bspecs = refine.stack(singles)
-    ones = [refine.stack([s]) for s in singles]
-    steps = refine._steps(0.5, cfg.dt)
-    check = refine.compiled_check(p, cfg, steps)
-    opt, step = refine.compiled_step(p, cfg, steps)
-    jac = refine.compiled_jacobian(p, cfg, steps)
+    bspecs = refinement.stack(singles)
+    ones = [refinement.stack([s]) for s in singles]
+    steps = refinement._steps(0.5, cfg.dt)
+    check = refinement.compiled_check(p, cfg, steps)
+    opt, step = refinement.compiled_step(p, cfg, steps)
+    jac = refinement.compiled_jacobian(p, cfg, steps)
     th = jnp.full((n, cfg.basis), 1.0)  # a non-zero correction: a real gradient step and Jacobian
     stt = jax.vmap(opt.init)(th)
     live = jnp.zeros(n, bool)
@@ -234,7 +236,7 @@ def batch_phase(p, ws, n, cfg, out):
         return [jax.block_until_ready(jac(th[:1], o)[0]) for o in ones]
 
     res = {}
-    lanes = refine.STEP_LANES
+    lanes = refinement.STEP_LANES
     ks = np.arange(n)
 
     # Batched as refine_batch runs it: STEP_LANES tasks per call (the rest padded to a bucket),
@@ -248,7 +250,7 @@ def batch_phase(p, ws, n, cfg, out):
         return _lanes.map_chunks(call, ks, n, lanes, th, stt)
 
     def batched_jac():  # as refine_batch's LM phase runs it: LM_LANES tasks per call
-        return _lanes.over(jac, bspecs, n, refine.LM_LANES)(ks, th)[0]
+        return _lanes.over(jac, bspecs, n, refinement.LM_LANES)(ks, th)[0]
 
     workers = _lanes.workers()
     for name, fb, fs in (("check", batched_check, seq_check), ("step", batched_step, seq_step),
@@ -260,20 +262,20 @@ def batch_phase(p, ws, n, cfg, out):
                                       ("one", one_worker, fb)), 3)
         res[name], res[name + "1"] = (med["batch"], med["seq"]), med["one"]
     # Whole refinements (compile first: the batch's buckets and the one-lane ones).
-    refine.refine_batch(p, bspecs, cfg)
-    refine.refine_batch(p, ones[0], cfg._replace(adam_iter=1, max_iter=2), theta0=np.full((1, cfg.basis), 25.0))
+    refinement.refine_batch(p, bspecs, cfg)
+    refinement.refine_batch(p, ones[0], cfg._replace(adam_iter=1, max_iter=2), theta0=np.full((1, cfg.basis), 25.0))
     with one_worker():
-        refine.refine_batch(p, bspecs, cfg)
+        refinement.refine_batch(p, bspecs, cfg)
     med, last = interleaved_medians(
-        (("batch", contextlib.nullcontext, lambda: refine.refine_batch(p, bspecs, cfg)),
-         ("seq", contextlib.nullcontext, lambda: [refine.refine_batch(p, o, cfg) for o in ones]),
-         ("one", one_worker, lambda: refine.refine_batch(p, bspecs, cfg))), 3)
+        (("batch", contextlib.nullcontext, lambda: refinement.refine_batch(p, bspecs, cfg)),
+         ("seq", contextlib.nullcontext, lambda: [refinement.refine_batch(p, o, cfg) for o in ones]),
+         ("one", one_worker, lambda: refinement.refine_batch(p, bspecs, cfg))), 3)
     rb, rs = last["batch"], last["seq"]
     t_batch, t_seq, t_one = med["batch"], med["seq"], med["one"]
     same = max(float(np.abs(a.theta[0] - rb.theta[k]).max()) for k, a in enumerate(rs))
     lines = [f"dejax bench_refine, batched against sequential: {n} side quintics of 0.5 s (refinement step "
              f"{cfg.dt:g} s, {steps} steps); medians of 3 interleaved rounds (batched, sequential, 1 worker "
-             f"in turn); batched calls of {lanes} tasks ({refine.LM_LANES} for the Jacobian), "
+             f"in turn); batched calls of {lanes} tasks ({refinement.LM_LANES} for the Jacobian), "
              f"{workers} at a time (_lanes.workers)",
              f"{'work':34s} {'batched s':>10s} {'sequential s':>13s} {'speed-up':>9s}   "
              f"{'batched, 1 worker':>17s}"]
@@ -373,7 +375,7 @@ def recheck_phase(p, ws, cfg, out):
                            f"{rows[i]['gradient_parametrization']}, {rows[i]['gradient_iter']} steps)")
                 print(log[-1], flush=True)
     solvable = [i for i, r in enumerate(rows) if r["gradient_ok"] or r["random_ok"] or r["paper_ok"]]
-    lines = [f"dejax bench_refine --phase recheck: the gradient method (refine.auto_task) alone on the "
+    lines = [f"dejax bench_refine --phase recheck: the gradient method (planning.auto_task) alone on the "
              f"{len(tasks)} tasks of {path.name}, against its stored rows",
              f"gradient success: {sum(n[0] for n in now)}/{len(tasks)} (stored: "
              f"{sum(r['gradient_ok'] for r in rows)}/{len(tasks)}); on the {len(solvable)} tasks some method "
@@ -408,9 +410,9 @@ def main():
     out.parent.mkdir(parents=True, exist_ok=True)
     wpath = args.workspace or str(out.parent / "bench_workspace.h5")
     if not args.workspace:
-        workspace.build_workspace(p, workspace.Grid(200, 200, 400), wpath, quiet=True)
+        io.stream_workspace(wpath, p, workspace.Grid(200, 200, 400), quiet=True)
     ws = io.read_workspace(wpath)
-    cfg = refine.RefineConfig(max_iter=30)
+    cfg = refinement.RefineConfig(max_iter=30)
     if args.phase in ("shared", "recheck"):
         (shared_phase if args.phase == "shared" else recheck_phase)(p, ws, cfg, out)
         return
@@ -458,8 +460,8 @@ def main():
     lines = [f"dejax bench_refine: {len(rows)} tasks; success = u in U, closed-loop max error < {TRACK_TOL:g} "
              f"(and an input-space plan's goal); random = the retry (max_iter={RETRY_MAX_ITER}) in the band "
              f"parametrization; paper = the retry in the paper's (qy = P10(alpha) + hump); gradient = "
-             f"refine.auto_task: band refinement max_iter={cfg.max_iter} (Adam {cfg.adam_iter} steps, lr "
-             f"{cfg.learning_rate}, then Levenberg-Marquardt), input space (crossing.default_config) across the "
+             f"planning.auto_task: band refinement max_iter={cfg.max_iter} (Adam {cfg.adam_iter} steps, lr "
+             f"{cfg.learning_rate}, then Levenberg-Marquardt), input space (input_space.default_config) across the "
              f"straight pose or where the band fails",
              f"{'class':14s} {'n':>3s} {'random ok':>9s} {'paper ok':>8s} {'gradient ok':>11s} {'(in input)':>10s} "
              f"{'med s rnd':>9s} {'med s pap':>9s} {'med s grad':>10s} {'med it rnd':>10s} {'med it pap':>10s} "

@@ -39,7 +39,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 import jax  # noqa: E402
 
 import dejax  # noqa: E402
-from dejax import workspace  # noqa: E402
+from dejax import io, workspace  # noqa: E402
 from _bench import median_time  # noqa: E402
 from reference import sympy_potential  # noqa: E402
 
@@ -120,8 +120,8 @@ def main():
     # dejax whole pipeline (to a temporary HDF5 file)
     with tempfile.TemporaryDirectory() as d:
         out = pathlib.Path(d) / "w.h5"
-        workspace.build_workspace(p, grid, out, quiet=True)
-        t_pipe = median_time(lambda: workspace.build_workspace(p, grid, out, quiet=True), max(2, args.repeats // 2))
+        io.stream_workspace(out, p, grid, quiet=True)
+        t_pipe = median_time(lambda: io.stream_workspace(out, p, grid, quiet=True), max(2, args.repeats // 2))
 
     # NumPy baseline, same grid
     vec, qmap, G, J = numpy_baseline(p)
@@ -154,8 +154,8 @@ def main():
     coarse = workspace.Grid(-(-(grid.n1 - 1) // 2**k) + 1, -(-(grid.n2 - 1) // 2**k) + 1, grid.na)
     fine = workspace.Grid((coarse.n1 - 1) * 2**k + 1, (coarse.n2 - 1) * 2**k + 1, grid.na)
     with tempfile.TemporaryDirectory() as d:
-        cu = workspace.build_workspace(p, fine, pathlib.Path(d) / "u.h5", quiet=True)
-        cr = workspace.build_workspace(p, coarse, pathlib.Path(d) / "r.h5", refine=k, quiet=True)
+        cu = io.stream_workspace(pathlib.Path(d) / "u.h5", p, fine, quiet=True)
+        cr = io.stream_workspace(pathlib.Path(d) / "r.h5", p, coarse, levels=k, quiet=True)
     for name, c, g in (("uniform", cu, fine), (f"refine {k}", cr, coarse)):
         print(f"{name:10s} grid {g.n1}x{g.n2}x{g.na}: {c['evaluated']:>12,} evaluations, {c['feasible']:>6,} feasible, "
               f"{1e6 * c['feasible'] / c['evaluated']:8.1f} feasible per million evaluations")

@@ -25,7 +25,7 @@ def main():
     p = dejax.Params()  # or dejax.load_params("my_robot.json")
 
     # Algorithm 1: every feasible equilibrium on the (l1, l2, alpha) grid.
-    workspace.build_workspace(p, workspace.Grid(200, 200, 400), out / "workspace.h5", quiet=True)
+    io.stream_workspace(out / "workspace.h5", p, workspace.Grid(200, 200, 400), quiet=True)
     ws = io.read_workspace(out / "workspace.h5")
 
     # Start and end: stable equilibria on the qx > 0 side.

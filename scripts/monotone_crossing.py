@@ -4,7 +4,7 @@ Plans the Fig. 4 crossing (0 V pose at −24.27° to the one at +24.27°, 2 s) i
 input space (``dejax.crossing``), first without any monotonicity term, then
 continues from that solution with an increasing penalty on α moving
 backwards (``w_monotone``). For each stage it prints whether the plan
-arrives at q_end at rest (``crossing.arrived``), whether the stage met its
+arrives at q_end at rest (``input_space.arrived``), whether the stage met its
 goal (arrived, and α moving backwards by at most ``--backwards-tol``), how far α moves backwards in total [deg], the
 input range and the closed-loop tracking error, and saves a figure of α(t)
 and u(t) for every stage.
@@ -21,7 +21,8 @@ import pathlib
 import numpy as np
 
 import dejax
-from dejax import crossing, planning, workspace
+from dejax import planning, workspace
+from dejax.planning import input_space
 
 
 def main() -> None:
@@ -36,23 +37,23 @@ def main() -> None:
     ap.add_argument("--save-theta", help="write the first stage's coefficients (JSON) here")
     args = ap.parse_args()
     p = dejax.Params()
-    task = crossing.make_task(p, workspace.rest_pose(p, 1), workspace.rest_pose(p, -1), 2.0)
-    cfg = crossing.CrossingConfig()
+    task = input_space.make_task(p, workspace.rest_pose(p, 1), workspace.rest_pose(p, -1), 2.0)
+    cfg = input_space.InputSpaceConfig()
     stages, theta = [], None
     for w in [0.0] + list(args.weights):
         c = cfg if w == 0.0 else cfg._replace(w_monotone=w, learning_rate=0.03, adam_iter=args.iters,
                                               max_iter=args.iters + args.lm_iters,
                                               backwards_tol_deg=args.backwards_tol)
-        res = crossing.optimise(p, task, c, theta0=theta, quiet=False)
+        res = input_space.optimise(p, task, c, theta0=theta, quiet=False)
         theta = res.theta
         if w == 0.0 and args.save_theta:
             pathlib.Path(args.save_theta).write_text(json.dumps(np.asarray(theta).tolist()) + "\n")
-        pl = crossing.plan(p, task, theta, c)
+        pl = input_space.plan(p, task, theta, c)
         cl, emax, _, _ = planning.track(p, pl, dejax.simulate.DEFAULT_DT)
-        end = np.asarray(crossing.end_error(task, pl.q[-1], pl.qd[-1]))
-        arrived = crossing.arrived(end, c)
+        end = np.asarray(input_space.end_error(task, pl.q[-1], pl.qd[-1]))
+        arrived = input_space.arrived(end, c)
         stages.append(dict(w=w, success=res.success, arrived=arrived, it=res.iterations, wall=res.wall_time_s,
-                           back=float(crossing.backwards_deg(pl.q[:, 2], 1.0)), umin=float(pl.u.min()), umax=float(pl.u.max()),
+                           back=float(input_space.backwards_deg(pl.q[:, 2], 1.0)), umin=float(pl.u.min()), umax=float(pl.u.max()),
                            track=emax, end=end, pl=pl))
         print(f"w_monotone={w:g}: arrived at q_end at rest={arrived}, stage success={res.success} after {res.iterations} it ({res.wall_time_s:.0f} s), "
               f"alpha backwards {stages[-1]['back']:.3f} deg, u {stages[-1]['umin']:.4f}..{stages[-1]['umax']:.4f} N,"

@@ -149,11 +149,11 @@ def test_plan_across_the_straight_pose_goes_to_input_space_end_to_end(tmp_path, 
         stored_q = f["planned/q"][:]
     assert out.with_name("cross_loss.png").stat().st_size > 10_000
     # the stored plan reads back and re-plans to the same trajectory
-    from dejax import crossing
+    from dejax.planning import input_space
 
-    task, theta, cfg = io.read_input_plan(out)
-    assert int(task.kind) == crossing.TRACK_SINE and theta.shape == (2, 25)
-    pl = crossing.plan(dejax.Params(), task, theta, cfg)
+    task, theta, cfg = input_space.plan_record(*io.read_input_plan(out))
+    assert int(task.kind) == input_space.TRACK_SINE and theta.shape == (2, 25)
+    pl = input_space.plan(dejax.Params(), task, theta, cfg)
     assert np.abs(np.asarray(pl.q) - stored_q).max() < 1e-12
 
 
@@ -203,38 +203,44 @@ def test_plan_bad_workspace(tmp_path, small_workspace):
     assert r.returncode == 2 and "other parameters" in r.stderr
 
 
-def test_auto_reason_says_why_a_planner_was_kept():
-    # The line 'dejax plan' prints under --parametrization auto (angles in degrees), on stand-in results.
-    from conftest import stand_in_result as result
+def test_auto_reason_says_why_a_planner_was_kept(params):
+    # The line 'dejax plan' prints under --parametrization auto, on stand-in results.
+    from conftest import stand_in_result
+    from dejax.cli import _plan
 
-    assert cli._auto_reason(result("input", True), "quintic", -20.0, 20.0, 0.0) == \
+    def result(par, ok, task):
+        r = stand_in_result(par, ok)
+        return dejax.PlanResult(task, params, ok, ok, "", par, "gradient", None, None, 0.0, 0, 0.0, r)
+
+    assert _plan._auto_reason(result("input", True, dejax.Quintic(-20.0, 20.0, 1.0))) == \
         " (the alpha range holds the straight pose)"
-    assert cli._auto_reason(result("input", True), "sine", 2.0, 2.0, 16.0) == " (the band refinement did not succeed)"
-    assert cli._auto_reason(result("band", True), "quintic", -24.0, -15.0, 0.0) == ""
-    assert cli._auto_reason(result("band", False), "quintic", -24.0, -15.0, 0.0) == \
+    assert _plan._auto_reason(result("input", True, dejax.Sine(2.0, 2.0, 1.0, center=16.0))) == \
+        " (the band refinement did not succeed)"
+    assert _plan._auto_reason(result("band", True, dejax.Quintic(-24.0, -15.0, 1.0))) == ""
+    assert _plan._auto_reason(result("band", False, dejax.Quintic(-24.0, -15.0, 1.0))) == \
         " (the input-space planner did not succeed either)"
 
 
 def test_compilation_cache_folder_and_threshold(tmp_path, monkeypatch):
-    # dejax.cli's persistent XLA cache: a per-CPU subfolder of $DEJAX_CACHE_DIR that keeps every
+    # dejax.enable_cache, the persistent XLA cache: a per-CPU subfolder of $DEJAX_CACHE_DIR that keeps every
     # program (minimum compile time 0) unless JAX's own variable sets the minimum; an empty
     # DEJAX_CACHE_DIR turns it off; a cache folder set through JAX (here: the test session's) wins.
     import jax
 
     session = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-    assert cli._compilation_cache() == session[0]
+    assert dejax.enable_cache() == session[0]
     try:
         jax.config.update("jax_compilation_cache_dir", None)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
         monkeypatch.setenv("DEJAX_CACHE_DIR", "")
-        assert cli._compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
+        assert dejax.enable_cache() is None and jax.config.jax_compilation_cache_dir is None
         monkeypatch.setenv("DEJAX_CACHE_DIR", str(tmp_path / "c"))
         monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-        folder = cli._compilation_cache()
+        folder = dejax.enable_cache()
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 1.0  # the user's choice stays
         jax.config.update("jax_compilation_cache_dir", None)
         monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
-        assert cli._compilation_cache() == folder and jax.config.jax_compilation_cache_dir == folder
+        assert dejax.enable_cache() == folder and jax.config.jax_compilation_cache_dir == folder
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
         assert (tmp_path / "c").is_dir() and folder.startswith(str(tmp_path / "c")) and len(list((tmp_path / "c").iterdir())) == 1
     finally:

@@ -8,7 +8,7 @@ import optax
 import jax
 import jax.numpy as jnp
 
-from dejax import _lanes, _lm
+from dejax._optimise import lanes as _lanes, lm as _lm
 
 
 def test_chunks_fill_full_calls_and_pad_the_rest_to_a_power_of_two():

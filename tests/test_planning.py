@@ -17,7 +17,7 @@ def ws(tmp_path_factory, params):
     # The reproduce grid. The paper parametrization is sensitive to which
     # equilibria the qy fit sees: on a 120 x 120 x 240 grid the within-side
     # sinusoid below diverges (see the README).
-    workspace.build_workspace(params, workspace.Grid(200, 200, 400), path, quiet=True)
+    io.stream_workspace(path, params, workspace.Grid(200, 200, 400), quiet=True)
     return io.read_workspace(path)
 
 
@@ -260,7 +260,7 @@ def test_closed_loop_on_a_plan_matches_solve_ivp(params, ws):
 
 
 def test_each_task_names_the_failing_task():
-    # planning.each_task (refine.task_specs, crossing.input_batch): results in order; the first
+    # planning.each_task (refinement.task_specs, input_space.input_batch): results in order; the first
     # PlanningError re-raised with the task's number (its place, or the given numbers).
     def build(x):
         if x < 0:

@@ -22,7 +22,7 @@ SMALL = workspace.Grid(n1=30, n2=30, na=100)
 @pytest.fixture(scope="module")
 def small_ws(tmp_path_factory, params):
     path = tmp_path_factory.mktemp("ws") / "small.h5"
-    counts = workspace.build_workspace(params, SMALL, path, quiet=True)
+    counts = io.stream_workspace(path, params, SMALL, quiet=True)
     return path, counts, io.read_workspace(path)
 
 
@@ -116,40 +116,38 @@ def _same_file(a, b, skip=("created",)):
 def test_resume_gives_the_same_file(tmp_path, params):
     grid = workspace.Grid(24, 24, 80)
     full = tmp_path / "full.h5"
-    workspace.build_workspace(params, grid, full, refine=1, chunk_points=8000, quiet=True)
+    io.stream_workspace(full, params, grid, levels=1, chunk_points=8000, quiet=True)
     part = tmp_path / "part.h5"
-    c = workspace.build_workspace(params, grid, part, refine=1, chunk_points=8000, quiet=True, stop_after_chunks=3)
+    c = io.stream_workspace(part, params, grid, levels=1, chunk_points=8000, quiet=True, stop_after_chunks=3)
     assert not c["complete"] and not part.exists() and io.partial_path(part).exists()
-    c = workspace.build_workspace(params, grid, part, refine=1, chunk_points=8000, quiet=True, resume=True,
-                                  stop_after_chunks=4)  # stops inside level 1
+    c = io.stream_workspace(part, params, grid, levels=1, chunk_points=8000, quiet=True, resume=True, stop_after_chunks=4)  # stops inside level 1
     assert not c["complete"]
-    c = workspace.build_workspace(params, grid, part, refine=1, chunk_points=8000, quiet=True, resume=True)
+    c = io.stream_workspace(part, params, grid, levels=1, chunk_points=8000, quiet=True, resume=True)
     assert c["complete"] and part.exists() and not io.partial_path(part).exists()
     _same_file(full, part)
 
 
 def test_resume_refuses_other_settings(tmp_path, params):
     out = tmp_path / "w.h5"
-    workspace.build_workspace(params, workspace.Grid(10, 10, 20), out, chunk_points=400, quiet=True,
-                              stop_after_chunks=1)
+    io.stream_workspace(out, params, workspace.Grid(10, 10, 20), chunk_points=400, quiet=True, stop_after_chunks=1)
     with pytest.raises(workspace.WorkspaceError, match="other settings"):
-        workspace.build_workspace(params, workspace.Grid(10, 10, 21), out, resume=True, quiet=True)
+        io.stream_workspace(out, params, workspace.Grid(10, 10, 21), resume=True, quiet=True)
 
 
 def test_shards_merge_to_the_single_run(tmp_path, params):
     grid = workspace.Grid(20, 20, 60)
     single = tmp_path / "single.h5"
-    workspace.build_workspace(params, grid, single, chunk_points=3000, quiet=True)
+    io.stream_workspace(single, params, grid, chunk_points=3000, quiet=True)
     shards = []
     for i in range(3):
         s = tmp_path / f"s{i}.h5"
-        workspace.build_workspace(params, grid, s, shard=(i, 3), chunk_points=3000, quiet=True)
+        io.stream_workspace(s, params, grid, shard=(i, 3), chunk_points=3000, quiet=True)
         shards.append(s)
     merged = tmp_path / "merged.h5"
-    workspace.merge_workspaces(shards, merged)
+    io.merge_workspaces(shards, merged)
     _same_file(single, merged)
     with pytest.raises(workspace.WorkspaceError, match="cover"):
-        workspace.merge_workspaces(shards[:2], tmp_path / "bad.h5")
+        io.merge_workspaces(shards[:2], tmp_path / "bad.h5")
 
 
 def test_four_host_devices_give_the_identical_file(tmp_path, small_ws):
@@ -158,7 +156,7 @@ def test_four_host_devices_give_the_identical_file(tmp_path, small_ws):
     path, _, _ = small_ws
     out = tmp_path / "four.h5"
     code = ("import jax, dejax; from dejax import workspace as w; assert len(jax.devices()) == 4; "
-            f"w.build_workspace(dejax.Params(), w.Grid(30, 30, 100), {str(out)!r}, quiet=True)")
+            f"io.stream_workspace({str(out)!r}, dejax.Params(), w.Grid(30, 30, 100), quiet=True)")
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     subprocess.run([sys.executable, "-c", code], check=True, env=env)
     _same_file(path, out)
@@ -167,7 +165,7 @@ def test_four_host_devices_give_the_identical_file(tmp_path, small_ws):
 def test_refinement_finds_more_feasible_points_per_evaluation(tmp_path, params, small_ws):
     _, counts, _ = small_ws
     out = tmp_path / "ref.h5"
-    c = workspace.build_workspace(params, SMALL, out, refine=2, quiet=True)
+    c = io.stream_workspace(out, params, SMALL, levels=2, quiet=True)
     uniform = counts["feasible"] / counts["evaluated"]
     refined = c["feasible"] / c["evaluated"]
     assert c["feasible"] > 3 * counts["feasible"]
@@ -180,7 +178,7 @@ def test_paper_grid_reproduces_design_figures(params, tmp_path):
     # design.md §3 on 200 × 200 × 400: ≈ 505 feasible (±5 %), α spans ≈ ±24.95°,
     # ≈ 426 stable and 79 unstable, every point with |α| ≥ 5° stable.
     out = tmp_path / "paper.h5"
-    c = workspace.build_workspace(params, workspace.Grid(200, 200, 400), out, quiet=True)
+    c = io.stream_workspace(out, params, workspace.Grid(200, 200, 400), quiet=True)
     ws = io.read_workspace(out)
     n = len(ws["q"])
     assert abs(n - 505) <= 0.05 * 505

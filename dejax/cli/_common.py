@@ -1,8 +1,9 @@
-"""What every ``dejax`` command shares: one-line user errors and the argument parser class."""
+"""What every ``dejax`` command shares: one-line user errors, the parser class, the parameter file."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 
 
 class UserError(Exception):
@@ -25,4 +26,15 @@ def load_params_arg(path):
     try:
         return model.load_params(path)
     except model.ParamsError as exc:
+        raise UserError(str(exc)) from None
+
+
+@contextlib.contextmanager
+def user_errors():
+    """Turn the library's validation errors into one-line user errors."""
+    from .. import io, model, planning, workspace
+
+    try:
+        yield
+    except (io.FileError, model.ParamsError, workspace.WorkspaceError, planning.PlanningError) as exc:
         raise UserError(str(exc)) from None

@@ -2,7 +2,7 @@
 the Fig. 4 crossing and its optimiser.
 
 The Fig. 4 solution θ in ``tests/fig4_crossing_theta.json`` (between the exact
-0 V poses) was found by ``crossing.optimise`` from ``initial_theta`` with the
+0 V poses) was found by ``input_space.optimise`` from ``initial_theta`` with the
 default config: stage 0 of ``python scripts/monotone_crossing.py --save-theta
 tests/fig4_crossing_theta.json``. Storing it keeps CI short; one test recovers
 it from a perturbed start with Levenberg–Marquardt alone.
@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dejax import crossing, planning, simulate, workspace
+from dejax import planning, simulate, workspace
+from dejax.planning import input_space
 from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
 DT = simulate.DEFAULT_DT
@@ -25,19 +26,19 @@ THETA_FILE = pathlib.Path(__file__).with_name("fig4_crossing_theta.json")
 
 @pytest.fixture(scope="module")
 def fig4(params):
-    task = crossing.make_task(params, workspace.rest_pose(params, 1), workspace.rest_pose(params, -1), 2.0)
+    task = input_space.make_task(params, workspace.rest_pose(params, 1), workspace.rest_pose(params, -1), 2.0)
     return task, jnp.asarray(json.loads(THETA_FILE.read_text()))
 
 
 def test_inputs_stay_in_U_for_any_theta(params, rng):
     # u ∈ [0, û] by construction, for wild coefficients and ends with nonzero static inputs;
     # u(0) = u_start and u(T) = u_end exactly (to round-off).
-    task = crossing.Task(jnp.zeros(3), jnp.zeros(3), jnp.array([0.1, 0.3]), jnp.array([0.5, 0.0]), jnp.array(1.5))
-    cfg = crossing.CrossingConfig()
+    task = input_space.Task(jnp.zeros(3), jnp.zeros(3), jnp.array([0.1, 0.3]), jnp.array([0.5, 0.0]), jnp.array(1.5))
+    cfg = input_space.InputSpaceConfig()
     t = jnp.linspace(0.0, 1.5, 3001)
     for _ in range(5):
         theta = jnp.asarray(rng.normal(0.0, 20.0, (2, cfg.basis)))
-        u = np.asarray(jax.vmap(lambda tk: crossing.inputs(params, task, theta, cfg, tk))(t))
+        u = np.asarray(jax.vmap(lambda tk: input_space.inputs(params, task, theta, cfg, tk))(t))
         assert u.min() >= 0.0 and u.max() <= params.u_max
         assert np.abs(u[0] - [0.1, 0.3]).max() < 1e-15 and np.abs(u[-1] - [0.5, 0.0]).max() < 1e-15
 
@@ -48,10 +49,10 @@ def test_rollout_matches_solve_ivp(params, fig4):
     from scipy.integrate import solve_ivp
 
     task, theta = fig4
-    cfg = crossing.CrossingConfig()
+    cfg = input_space.InputSpaceConfig()
     n = 8000
-    ours = crossing.rollout(params, task, theta, cfg, 20000)
-    rhs = jax.jit(lambda t, x: simulate.plant_rhs(params, x, crossing.inputs(params, task, theta, cfg, t)))
+    ours = input_space.rollout(params, task, theta, cfg, 20000)
+    rhs = jax.jit(lambda t, x: simulate.plant_rhs(params, x, input_space.inputs(params, task, theta, cfg, t)))
     sol = solve_ivp(lambda t, x: np.asarray(rhs(t, jnp.asarray(x))), (0.0, n * DT),
                     np.concatenate([np.asarray(task.q_start), np.zeros(3)]), method="DOP853", rtol=1e-10,
                     atol=1e-13, t_eval=np.arange(0, n + 1, 400) * DT)
@@ -64,9 +65,9 @@ def test_plan_is_dynamically_consistent(params, fig4):
     # The plan's u (inverse dynamics of the sampled q, q̇, q̈) equals the planned u(t) to 1e-9 û;
     # eq. (6) holds to 1e-8 relative; u from 6th-order differences of q alone agrees to 1e-6 û.
     task, theta = fig4
-    cfg = crossing.CrossingConfig()
-    pl = crossing.plan(params, task, theta, cfg, DT)
-    u_t = jax.vmap(lambda tk: crossing.inputs(params, task, theta, cfg, tk))(pl.t)
+    cfg = input_space.InputSpaceConfig()
+    pl = input_space.plan(params, task, theta, cfg, DT)
+    u_t = jax.vmap(lambda tk: input_space.inputs(params, task, theta, cfg, tk))(pl.t)
     assert float(jnp.abs(pl.u - u_t).max()) < 1e-9 * params.u_max
     assert zero_dynamics_relative_residual(params, pl) < 1e-8
     assert input_error_by_finite_differences(params, pl, DT, 251) < 1e-6 * params.u_max
@@ -77,17 +78,17 @@ def test_fig4_crossing_is_feasible_arrives_and_is_tracked(params, fig4):
     # through the straight pose, at q_end at rest within the config's tolerances, and the PFL closed
     # loop (saturation on) tracks it to < 1e-6 (m, rad).
     task, theta = fig4
-    cfg = crossing.CrossingConfig()
-    pl = crossing.plan(params, task, theta, cfg, DT)
+    cfg = input_space.InputSpaceConfig()
+    pl = input_space.plan(params, task, theta, cfg, DT)
     rep = planning.feasibility(params, pl)
     assert bool(rep.feasible)
     a = np.degrees(np.asarray(pl.q[:, 2]))
     assert a[0] < -24 and a[-1] > 24 and a.max() < 24.27 + 0.1
-    assert crossing.arrived(crossing.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
+    assert input_space.arrived(input_space.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
     _, emax, _, u_ok = planning.track(params, pl, DT)
     assert emax < 1e-6 and u_ok
     # the refinement step (5e-4 s) and the plan step agree on the final state to 1e-8 (m, rad, /s)
-    coarse = crossing.rollout(params, task, theta, cfg, int(round(2.0 / cfg.dt)))
+    coarse = input_space.rollout(params, task, theta, cfg, int(round(2.0 / cfg.dt)))
     assert np.abs(np.asarray(coarse.q[-1] - pl.q[-1])).max() < 1e-8
     assert np.abs(np.asarray(coarse.qd[-1] - pl.qd[-1])).max() < 1e-8
 
@@ -105,15 +106,15 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     from dejax import io
 
     d = json.loads(REPRODUCE_FILE.read_text())[case]
-    task, theta, cfg = io.input_plan_of_dicts(d["task"], d["theta"], d["config"])
-    pl = crossing.plan(params, task, jnp.asarray(theta), cfg, DT)
+    task, theta, cfg = input_space.plan_record(d["task"], d["theta"], d["config"])
+    pl = input_space.plan(params, task, jnp.asarray(theta), cfg, DT)
     assert bool(planning.feasibility(params, pl).feasible)
     a = np.degrees(np.asarray(pl.q[:, 2]))
     if case == "fig4":
         assert a[0] < -24 and a[-1] > 24
-        assert crossing.arrived(crossing.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
+        assert input_space.arrived(input_space.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
     else:
-        ref = np.degrees(np.asarray(crossing.alpha_reference(task, pl.t)))
+        ref = np.degrees(np.asarray(input_space.alpha_reference(task, pl.t)))
         assert a.max() > 23.5 and a.min() < -23.5 and np.abs(a - ref).max() <= cfg.track_tol_deg == 0.25
     _, emax, _, u_ok = planning.track(params, pl, DT)
     assert emax < 1e-8 and u_ok
@@ -123,9 +124,9 @@ def test_loss_gradient_matches_central_differences(params, fig4):
     # jax.grad of the loss through the 2 s rollout against central differences (h = 1e-6) along two
     # random directions, to 1e-5 relative.
     task, theta = fig4
-    cfg = crossing.CrossingConfig()
+    cfg = input_space.InputSpaceConfig()
     steps = int(round(2.0 / cfg.dt))
-    f = jax.jit(lambda th: crossing.loss(params, task, th, cfg, steps)[0])
+    f = jax.jit(lambda th: input_space.loss(params, task, th, cfg, steps)[0])
     g = jax.grad(f)(theta + 0.05)
     assert bool(jnp.all(jnp.isfinite(g)))
     for seed in (0, 1):
@@ -140,15 +141,15 @@ def test_levenberg_marquardt_recovers_a_perturbed_solution(params, fig4):
     # 6.8e-4 rad, loss 950), the Levenberg–Marquardt phase alone (no Adam steps) gets back to a
     # successful plan (11 steps when this test was written).
     task, theta = fig4
-    cfg = crossing.CrossingConfig(adam_iter=0, max_iter=40)
+    cfg = input_space.InputSpaceConfig(adam_iter=0, max_iter=40)
     start = theta.at[0].add(0.2)
     steps = int(round(2.0 / cfg.dt))
-    assert not bool(crossing.loss(params, task, start, cfg, steps)[1].success)
-    res = crossing.optimise(params, task, cfg, theta0=start)
+    assert not bool(input_space.loss(params, task, start, cfg, steps)[1].success)
+    res = input_space.optimise(params, task, cfg, theta0=start)
     assert res.success and res.adam_iterations == 0 and 0 < res.iterations <= 40
     assert res.history["loss"][-1] < res.history["loss"][0]
     # from the stored solution itself, iteration 0 (a forward check) succeeds: no step is taken
-    at = crossing.optimise(params, task, cfg, theta0=theta)
+    at = input_space.optimise(params, task, cfg, theta0=theta)
     assert at.success and at.iterations == 0 and len(at.history["loss"]) == 1
     np.testing.assert_array_equal(at.theta, np.asarray(theta))
 
@@ -158,11 +159,11 @@ def test_batch_equals_per_task(params, fig4):
     # different steps) against optimise of each alone: θ to 1e-9, the same steps, histories and
     # success. Short runs (3 Adam steps, then LM, 12 steps in all) from two perturbed solutions.
     task, theta = fig4
-    cfg = crossing.CrossingConfig(adam_iter=3, max_iter=12)
+    cfg = input_space.InputSpaceConfig(adam_iter=3, max_iter=12)
     starts = np.stack([np.asarray(theta.at[0].add(0.05)), np.asarray(theta.at[1].add(-0.03))])
-    batch = crossing.optimise_batch(params, [task, task], cfg, theta0=starts)
+    batch = input_space.optimise_batch(params, [task, task], cfg, theta0=starts)
     for start, b in zip(starts, batch):
-        one = crossing.optimise(params, task, cfg, theta0=start)
+        one = input_space.optimise(params, task, cfg, theta0=start)
         assert np.abs(b.theta - one.theta).max() <= 1e-9 * np.abs(one.theta).max()
         assert (b.success, b.iterations, b.adam_iterations) == (one.success, one.iterations, one.adam_iterations)
         assert np.allclose(b.history["loss"], one.history["loss"], rtol=1e-9, atol=0)
@@ -171,20 +172,20 @@ def test_batch_equals_per_task(params, fig4):
     assert batch[0].success and not batch[1].success and 3 < batch[0].iterations < batch[1].iterations == 12
     assert batch[0].history["loss"][-1] < batch[0].history["loss"][0]
     with pytest.raises(ValueError, match="one step count"):
-        crossing.optimise_batch(params, [task, task._replace(duration=jnp.asarray(1.0))], cfg)
+        input_space.optimise_batch(params, [task, task._replace(duration=jnp.asarray(1.0))], cfg)
 
 
 def test_residuals_are_the_loss_and_the_sine_term(params, fig4):
     # loss = |residuals|² exactly; on a TRACK_SINE task the only state term is (α − α_ref)/0.1°,
     # checked against a rollout and the sine evaluated here.
     task, theta = fig4
-    cfg = crossing.CrossingConfig()
+    cfg = input_space.InputSpaceConfig()
     steps = 800
-    r, aux = crossing.residuals(params, task, theta, cfg, steps)
-    assert abs(float(jnp.sum(r**2)) - float(crossing.loss(params, task, theta, cfg, steps)[0])) < 1e-12 * float(jnp.sum(r**2))
-    sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
-    rs, aux_s = crossing.residuals(params, sine, theta, cfg, steps)
-    ro = crossing.rollout(params, sine, theta, cfg, steps)
+    r, aux = input_space.residuals(params, task, theta, cfg, steps)
+    assert abs(float(jnp.sum(r**2)) - float(input_space.loss(params, task, theta, cfg, steps)[0])) < 1e-12 * float(jnp.sum(r**2))
+    sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    rs, aux_s = input_space.residuals(params, sine, theta, cfg, steps)
+    ro = input_space.rollout(params, sine, theta, cfg, steps)
     t = np.asarray(ro.t)
     ref = float(sine.q_start[2]) + 0.1 * np.sin(np.pi * t)
     want = (np.asarray(ro.q[:, 2]) - ref) / np.radians(0.1) / np.sqrt(len(t))
@@ -200,37 +201,37 @@ def test_terminal_term_is_the_scaled_final_state_error(params, fig4):
     # from a rollout here (to 1e-10 relative); a sine gets no terminal term.
     task, theta = fig4
     theta = theta.at[0].add(0.2)  # misses q_end (as in the Levenberg–Marquardt test)
-    cfg = crossing.CrossingConfig()
+    cfg = input_space.InputSpaceConfig()
     steps = 800
-    base = float(crossing.loss(params, task, theta, cfg, steps)[0])
-    ro = crossing.rollout(params, task, theta, cfg, steps)
+    base = float(input_space.loss(params, task, theta, cfg, steps)[0])
+    ro = input_space.rollout(params, task, theta, cfg, steps)
     end = np.concatenate([np.asarray(ro.q[-1] - task.q_end), np.asarray(ro.qd[-1])])
-    want = 0.5 * np.sum((end / np.asarray(crossing.end_tolerance(cfg))) ** 2)
+    want = 0.5 * np.sum((end / np.asarray(input_space.end_tolerance(cfg))) ** 2)
     assert want > 1.0
-    got = float(crossing.loss(params, task, theta, cfg._replace(w_end=0.5), steps)[0]) - base
+    got = float(input_space.loss(params, task, theta, cfg._replace(w_end=0.5), steps)[0]) - base
     assert abs(got - want) <= 1e-10 * want
-    sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
-    assert float(crossing.loss(params, sine, theta, cfg._replace(w_end=0.5), steps)[0]) == float(
-        crossing.loss(params, sine, theta, cfg, steps)[0])
+    sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    assert float(input_space.loss(params, sine, theta, cfg._replace(w_end=0.5), steps)[0]) == float(
+        input_space.loss(params, sine, theta, cfg, steps)[0])
 
 
 def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, monkeypatch):
-    # crossing.restarts: rest to rest, the config, then with w_end = 0.1, then a continuation of that
+    # input_space.restarts: rest to rest, the config, then with w_end = 0.1, then a continuation of that
     # (twice the bumps, LM only, from its final iterate), then twice the bumps and steps; a sine, the
     # config alone. input_task, with optimise_batch replaced by a stand-in that succeeds only on the
     # continuation (and returns its start): the tries run in order, the continuation starts from the
     # terminal-term try's final θ refitted to 32 bumps, its plan and config are kept, the last try
     # never runs, and iterations and wall times add up.
     task, theta = fig4
-    cfg = crossing.CrossingConfig()
-    tried = crossing.restarts(task, cfg)
+    cfg = input_space.InputSpaceConfig()
+    tried = input_space.restarts(task, cfg)
     assert [(c.w_end, c.basis, c.adam_iter, c.max_iter, c.restarts, warm) for c, warm in tried] == [
         (0.0, 16, 150, 300, True, None), (0.1, 16, 150, 300, False, None), (0.1, 32, 0, 150, False, 1),
         (0.0, 32, 150, 600, False, None)]
-    assert crossing.restarts(task, cfg._replace(restarts=False)) == [(cfg._replace(restarts=False), None)]
-    assert [crossing.restarts(task, cfg._replace(max_iter=m))[2].config.max_iter for m in (1, 100)] == [1, 50]
-    sine = crossing.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
-    assert crossing.restarts(sine, cfg) == [(cfg, None)]
+    assert input_space.restarts(task, cfg._replace(restarts=False)) == [(cfg._replace(restarts=False), None)]
+    assert [input_space.restarts(task, cfg._replace(max_iter=m))[2].config.max_iter for m in (1, 100)] == [1, 50]
+    sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    assert input_space.restarts(sine, cfg) == [(cfg, None)]
     seen, starts = [], []
 
     def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
@@ -238,44 +239,44 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
         starts.append(theta0)
         ok = theta0 is not None
         th = theta0[0] if ok else np.asarray(theta) * (1.0 + len(seen))  # each try its own final θ
-        return [crossing.CrossingResult(th, ok, 7, 5, {"loss": np.array([len(seen)])}, 2.0) for _ in ts]
+        return [input_space.InputSpaceResult(th, ok, 7, 5, {"loss": np.array([len(seen)])}, 2.0) for _ in ts]
 
-    monkeypatch.setattr(crossing, "optimise_batch", fake_optimise_batch)
+    monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
     ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
-    r = crossing.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
+    r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
                             float(task.q_end[2]), 2.0, cfg=cfg)
     assert seen == [(0.0, 16), (0.1, 16), (0.1, 32)] and r.iterations == 21 and r.wall_time_s == 6.0
     assert starts[0] is None and starts[1] is None and starts[2].shape == (1, 2, 32)
-    np.testing.assert_array_equal(starts[2][0], crossing.refit(3.0 * np.asarray(theta), tried[1].config,
+    np.testing.assert_array_equal(starts[2][0], input_space.refit(3.0 * np.asarray(theta), tried[1].config,
                                                                tried[2].config))
     assert r.path.config == tried[2].config and r.history["loss"][0] == 3
 
 
 def test_refit_keeps_the_bump_sum(params):
-    # crossing.refit: into the same basis it is the identity (1e-12); into twice the bumps, the sum
+    # input_space.refit: into the same basis it is the identity (1e-12); into twice the bumps, the sum
     # Σ θ_k φ_k of a smooth θ changes by less than 2 % of its range at 1000 times.
-    cfg, fine = crossing.CrossingConfig(), crossing.CrossingConfig(basis=32)
+    cfg, fine = input_space.InputSpaceConfig(), input_space.InputSpaceConfig(basis=32)
     theta = np.stack([np.sin(np.linspace(0, 3, 16)), np.cos(np.linspace(0, 2, 16))])
-    np.testing.assert_allclose(crossing.refit(theta, cfg, cfg), theta, atol=1e-12)
+    np.testing.assert_allclose(input_space.refit(theta, cfg, cfg), theta, atol=1e-12)
     s = jnp.linspace(0.0, 1.0, 1000)
-    want = theta @ np.asarray(crossing._basis(cfg, s)).T
-    got = crossing.refit(theta, cfg, fine) @ np.asarray(crossing._basis(fine, s)).T
+    want = theta @ np.asarray(input_space._basis(cfg, s)).T
+    got = input_space.refit(theta, cfg, fine) @ np.asarray(input_space._basis(fine, s)).T
     assert np.abs(got - want).max() <= 0.02 * np.ptp(want)
 
 
 def test_backwards_deg():
     # α = 0, 1, 0.5, 2, 1.8 rad moving up goes back 0.5 + 0.2 rad; moving down, 1 + 1.5 rad.
     a = jnp.array([0.0, 1.0, 0.5, 2.0, 1.8])
-    assert abs(float(crossing.backwards_deg(a, 1.0)) - np.degrees(0.7)) < 1e-12
-    assert abs(float(crossing.backwards_deg(a, -1.0)) - np.degrees(2.5)) < 1e-12
+    assert abs(float(input_space.backwards_deg(a, 1.0)) - np.degrees(0.7)) < 1e-12
+    assert abs(float(input_space.backwards_deg(a, -1.0)) - np.degrees(2.5)) < 1e-12
 
 
 def test_make_task_rejects_bad_input(params):
     q = workspace.rest_pose(params, 1)
     with pytest.raises(planning.PlanningError, match="duration"):
-        crossing.make_task(params, q, q, 0.0)
+        input_space.make_task(params, q, q, 0.0)
     straight_far = jnp.array([0.0, params.Lb * 0.97, 0.0])  # static input far outside U
     with pytest.raises(planning.PlanningError, match="outside"):
-        crossing.make_task(params, straight_far, q, 1.0)
+        input_space.make_task(params, straight_far, q, 1.0)
     with pytest.raises(planning.PlanningError, match="frequency"):
-        crossing.make_sine_task(params, q, jnp.zeros(3), 0.1, 0.0, 1.0)
+        input_space.make_sine_task(params, q, jnp.zeros(3), 0.1, 0.0, 1.0)

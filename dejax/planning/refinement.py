@@ -29,15 +29,8 @@ starts in motion needs it). The loss is a sum of squares ``|r(θ)|²``
 
 The optimiser: ``adam_iter`` steps of an optax optimiser (Adam by default),
 then Levenberg–Marquardt on ``r(θ)`` (Jacobian by forward mode, K tangents).
-By default ``adam_iter = 0``: LM from the first step. Measured (2-core CPU,
-``max_iter`` 30): the tasks the hump-free plan misses by a little (two 0.5 s
-side quintics of a 100-task batch, and two side sines of the benchmark suite)
-took 11, 6, 11 and 10 steps with 10 Adam steps first (Adam lowered the
-violation by ≈ 12 % a step; LM then finished in one or two) and 1, 1, 1 and 6
-with LM at once; from far starts (θ = ±25, random θ) LM at once took 0–4 steps
-on two quintics where Adam first took 7–12, and on a sine it solved as many
-starts (2 of 4). ``adam_iter > 0`` keeps the optax phase (any optimizer
-taking a learning rate), which the input-space planner (``crossing``) uses.
+By default ``adam_iter = 0``: LM from the first step (``docs/algorithms.md``
+explains the choice).
 
 Refinement runs at a coarser step (``RefineConfig.dt``) and stops for each
 task as soon as its plan is feasible and tracked; the result is then
@@ -56,12 +49,19 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import _lanes, _lm, control, planning, simulate
-from ._progress import Progress
-from .model import Array, Params
+from .. import control, simulate
+from .._optimise import lanes as _lanes
+from .._optimise import lm as _lm
+from .._progress import Progress
+from ..model import Array, Params
+from ._chebyshev import chebyshev_eval
+from ._common import TimeFn, each_task
+from ._tasks import TaskResult, TaskSpec, band_task, plan_spec, track
+from ._zero_dynamics import Plan, feasibility
 
 CORRECTION_SCALE = 1e-3
 """Scale h of the qy correction [m]."""
+
 
 _Q_SCALE = jnp.array([1e-3, 1e-3, 1e-2])  # task-space error scales [m, m, rad]
 
@@ -121,7 +121,7 @@ def config_for(tasks: list[tuple[str, float, float]], **overrides) -> RefineConf
     return RefineConfig(**{"basis": max(basis_for(*t) for t in tasks), **overrides})
 
 
-def correction(theta: Array, duration: Array, kind: Array = 0) -> planning.TimeFn:
+def correction(theta: Array, duration: Array, kind: Array = 0) -> TimeFn:
     """The qy correction δqy(t) [m], 0 ≤ t ≤ T, for coefficients θ, f64[K], of a quintic (kind 0) or sine
     (kind 1). ``s = t/T`` is not clipped: a clip's derivative at its bound is ½ in JAX, which made
     the sine's δq̈y(0) a quarter of its value."""
@@ -129,7 +129,7 @@ def correction(theta: Array, duration: Array, kind: Array = 0) -> planning.TimeF
         s = t / duration
         b = s * (1.0 - s)
         envelope = jnp.where(kind == 0, b**3, b**2)
-        return CORRECTION_SCALE * envelope * planning.chebyshev_eval(theta, 2.0 * s - 1.0)
+        return CORRECTION_SCALE * envelope * chebyshev_eval(theta, 2.0 * s - 1.0)
 
     return f
 
@@ -158,7 +158,7 @@ class LossAux(NamedTuple):
     success: Array
 
 
-def residuals(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfig,
+def residuals(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig,
               steps: int) -> tuple[Array, LossAux]:
     """The residual vector r(θ) of one task, with ``loss = |r|²`` (module docstring), and its diagnostics.
 
@@ -167,7 +167,7 @@ def residuals(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfi
     times ``w_plan`` and ``w_cl``), the scaled closed-loop errors (their mean, times
     ``w_track``), the quintic's final-state error (times ``w_end``) and ``√w_reg θ``.
     """
-    pl = planning.plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
+    pl = plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
     dt = spec.duration / steps
     gains = control.Gains()
     cl = simulate.closed_loop(p, gains, pl.q[0], pl.qd[0], pl.ref, dt)
@@ -180,13 +180,13 @@ def residuals(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfi
                     0.0)
     r = jnp.concatenate([np.sqrt(cfg.w_plan) * r_plan, np.sqrt(cfg.w_cl) * r_cl, np.sqrt(cfg.w_track) * err,
                          np.sqrt(cfg.w_end) * end, np.sqrt(cfg.w_reg) * theta])
-    rep = planning.feasibility(p, pl)
+    rep = feasibility(p, pl)
     track_max = jnp.max(jnp.abs(cl.q - pl.q))
     ok = rep.feasible & (track_max < cfg.track_tol) & jnp.all(jnp.isfinite(r))
     return r, LossAux(jnp.sum(r_plan**2), jnp.sum(r_cl**2), track_max, jnp.sum(end**2), ok)
 
 
-def loss(p: Params, spec: planning.TaskSpec, theta: Array, cfg: RefineConfig, steps: int) -> tuple[Array, LossAux]:
+def loss(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, steps: int) -> tuple[Array, LossAux]:
     """The refinement loss ``|residuals|²`` of one task and its diagnostics."""
     r, aux = residuals(p, spec, theta, cfg, steps)
     return jnp.sum(r**2), aux
@@ -213,7 +213,7 @@ class RefineResult(NamedTuple):
     wall_time_s: float
 
 
-def stack(specs: list[planning.TaskSpec]) -> planning.TaskSpec:
+def stack(specs: list[TaskSpec]) -> TaskSpec:
     """Stack task specs along a new leading axis (for ``refine_batch``), as NumPy arrays (``_lanes.stack``)."""
     return _lanes.stack(specs)
 
@@ -278,13 +278,14 @@ medians of 3): 258 ms a task with 1 lane, 77 with 8, 50 with 16, 42 with 32. (In
 session, with a slower plan, 32- and 100-lane steps had stalled on the XLA CPU backend; with the
 plan's jet outside the RK4 scan they run.)"""
 
+
 LM_LANES = 16
 """Most tasks per vmapped Levenberg–Marquardt call (Jacobian and trial check). The forward-mode
 Jacobian gains less from lanes and then loses: 238 ms a task with 1 lane, 94 with 8, 88 with 16,
 130 with 32 (same measurement as ``STEP_LANES``)."""
 
 
-def refine_batch(p: Params, specs: planning.TaskSpec, cfg: RefineConfig = RefineConfig(),
+def refine_batch(p: Params, specs: TaskSpec, cfg: RefineConfig = RefineConfig(),
                  theta0: Array | None = None, quiet: bool = True) -> RefineResult:
     """Refine a batch of tasks with vmapped, jitted steps (at most ``STEP_LANES`` tasks per Adam
     call and ``LM_LANES`` per Levenberg–Marquardt call).
@@ -370,19 +371,19 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
 
 
 @functools.partial(jax.jit, static_argnums=(3,))
-def _verify_plan(p: Params, spec: planning.TaskSpec, theta: Array, steps: int) -> planning.Plan:
-    return planning.plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
+def _verify_plan(p: Params, spec: TaskSpec, theta: Array, steps: int) -> Plan:
+    return plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
 
 
-def verify(p: Params, spec: planning.TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
+def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
     """Re-plan one refined task at the full step and track it.
 
     Returns:
         ``(plan, feasibility, rollout, max error, RMS error, closed-loop u in U)``.
     """
     pl = _verify_plan(p, spec, jnp.asarray(theta, float), int(round(float(spec.duration) / dt)))
-    rep = planning.feasibility(p, pl)
-    cl, emax, erms, u_ok = planning.track(p, pl, dt)
+    rep = feasibility(p, pl)
+    cl, emax, erms, u_ok = track(p, pl, dt)
     return pl, rep, cl, emax, erms, u_ok
 
 
@@ -395,102 +396,24 @@ class Correction(NamedTuple):
 
 def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
                 b: float, duration: float, center: float = 0.0, cfg: RefineConfig = RefineConfig(),
-                quiet: bool = True) -> planning.TaskResult:
+                quiet: bool = True) -> TaskResult:
     """Plan one task in the band parametrization with gradient refinement, then track it.
 
-    Arguments as ``planning.task_planner``; ``cfg`` sets the refinement.
+    Arguments as ``task_planner``; ``cfg`` sets the refinement.
     """
-    spec = planning.band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
+    spec = band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
     return band_batch(p, [spec], cfg, quiet)[0]
 
 
-def succeeded(r: planning.TaskResult, track_tol: float = RefineConfig().track_tol) -> bool:
-    """A planned, tracked task's verdict: u in U at every sample, the saturated closed loop within
-    ``track_tol`` [m, rad] of the plan with its input in U, and, for an input-space plan, its goal
-    (``crossing.goal_met``: at q_end at rest, or α near the sine)."""
-    ok = bool(r.report.feasible) and r.tracking_max < track_tol and bool(r.closed_loop_u_ok)
-    if ok and r.parametrization == "input":
-        from . import crossing
-
-        ok = crossing.goal_met(r.path)[0]
-    return ok
-
-
-def crosses_straight_pose(profile: str, a: float, b: float, center: float = 0.0) -> bool:
-    """Whether a task's α range [rad] holds the straight pose α = 0 strictly inside: a quintic from
-    a to b of opposite signs, or a sine ``center ± |a|`` about it."""
-    lo, hi = (min(a, b), max(a, b)) if profile == "quintic" else (center - abs(a), center + abs(a))
-    return lo < 0.0 < hi
-
-
-def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
-              b: float, duration: float, center: float = 0.0, cfg: RefineConfig | None = None,
-              input_cfg=None, quiet: bool = True) -> planning.TaskResult:
-    """Gradient planning with the parametrization picked per task (``dejax plan``'s default,
-    ``--parametrization auto``).
-
-    A task whose α range holds the straight pose (``crosses_straight_pose``) is planned in input
-    space (``crossing.input_task``): there every task-space chart's zero dynamics are unstable for
-    every u in U, and no band or paper plan crosses it inside U (README, "Crossing the middle").
-    Any other task is refined in the band parametrization (``refine_task``); if that plan does not
-    ``succeeded``, the task is planned in input space as well, and that result is returned if it
-    succeeds, else the band one. ``wall_time_s`` then counts both.
-
-    Args:
-        p, ws_q, ws_u, ws_stable, profile, a, b, duration, center: as ``refine_task`` (rad, Hz, s).
-        cfg: band refinement settings (default ``config_for`` the task).
-        input_cfg: input-space settings (default ``crossing.default_config`` for the task).
-        quiet: no progress bars.
-
-    Returns:
-        A ``planning.TaskResult`` whose ``parametrization`` says which planner made it (``"band"``
-        or ``"input"``).
-    """
-    from . import crossing
-
-    task = (profile, a, b, duration, center)
-    cfg = cfg if cfg is not None else batch_config([task])
-    input_cfg = input_cfg if input_cfg is not None else input_config(task)
-
-    def in_input_space():
-        return crossing.input_task(p, ws_q, ws_u, ws_stable, *task, input_cfg, quiet=quiet)
-
-    if crosses_straight_pose(profile, a, b, center):
-        return in_input_space()
-    band = refine_task(p, ws_q, ws_u, ws_stable, *task, cfg, quiet=quiet)
-    return band if succeeded(band, cfg.track_tol) else _fallback(band, in_input_space(), cfg.track_tol)
-
-
-def input_config(task: tuple, **overrides):
-    """``crossing.default_config`` for ``task = (profile, a, b, duration, center)``, with ``overrides``
-    replacing its fields."""
-    from . import crossing
-
-    profile, a, _, duration, _ = task
-    return crossing.default_config(profile, a if profile == "sine" else 0.0, duration)._replace(**overrides)
-
-
-def _fallback(band: planning.TaskResult, other: planning.TaskResult, track_tol: float) -> planning.TaskResult:
-    """After a band result that did not ``succeeded``: the input-space result ``other`` if it succeeds, else
-    ``band``, with ``wall_time_s`` counting both."""
-    chosen = other if succeeded(other, track_tol) else band
-    return chosen._replace(wall_time_s=band.wall_time_s + other.wall_time_s)
-
-
 def task_specs(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray,
-               tasks: list[tuple]) -> list[planning.TaskSpec]:
-    """The band ``TaskSpec`` of each task ``(profile, a, b, duration, center)`` (``planning.band_task``'s
+               tasks: list[tuple]) -> list[TaskSpec]:
+    """The band ``TaskSpec`` of each task ``(profile, a, b, duration, center)`` (``band_task``'s
     arguments: rad, Hz, s).
 
     Raises:
-        planning.PlanningError: ``task i: …`` for the first task that cannot be set up.
+        PlanningError: ``task i: …`` for the first task that cannot be set up.
     """
-    return planning.each_task(lambda *task: planning.band_task(p, ws_q, ws_u, ws_stable, *task), tasks)
-
-
-def max_iter_override(max_iter: int | None) -> dict:
-    """``{"max_iter": max_iter}``, or no override (``{}``) for None: a ``--max-iter`` for either planner's config."""
-    return {} if max_iter is None else {"max_iter": max_iter}
+    return each_task(lambda *task: band_task(p, ws_q, ws_u, ws_stable, *task), tasks)
 
 
 def batch_config(tasks: list[tuple], **overrides) -> RefineConfig:
@@ -498,65 +421,19 @@ def batch_config(tasks: list[tuple], **overrides) -> RefineConfig:
     return config_for([(t[0], t[3], t[2] if t[0] == "sine" else 0.0) for t in tasks], **overrides)
 
 
-def band_batch(p: Params, specs: list[planning.TaskSpec], cfg: RefineConfig,
-               quiet: bool = True) -> list[planning.TaskResult]:
+def band_batch(p: Params, specs: list[TaskSpec], cfg: RefineConfig,
+               quiet: bool = True) -> list[TaskResult]:
     """Refine band tasks together (``refine_batch``), then re-plan and track each at the full step (``verify``).
 
     Returns:
-        One ``planning.TaskResult`` per spec, each with the whole batch's refinement wall time.
+        One ``TaskResult`` per spec, each with the whole batch's refinement wall time.
     """
     r = refine_batch(p, stack(specs), cfg, quiet=quiet)
     results = []
     for k, spec in enumerate(specs):
         pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[k])
         n = int(r.iterations[k]) + 1
-        results.append(planning.TaskResult(
+        results.append(TaskResult(
             pl, rep, Correction(r.theta[k], CORRECTION_SCALE), int(r.iterations[k]), r.wall_time_s, "band",
             spec.band, cl, emax, erms, u_ok, {"loss": r.loss_history[k, :n], "violation": r.violation_history[k, :n]}))
-    return results
-
-
-def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, tasks: list[tuple],
-               cfg: RefineConfig | None = None, max_iter: int | None = None,
-               quiet: bool = True) -> list[planning.TaskResult]:
-    """``auto_task`` for many tasks (``dejax plan --batch``), with the band tasks refined together.
-
-    Every task not across the straight pose is band-refined in one ``band_batch`` (vmapped, jitted
-    steps); the ones across it, and the band tasks that do not ``succeeded``, are then planned in
-    input space as ``auto_task`` does (``crossing.default_config``), those of one kind, config and
-    step count together (``crossing.input_batch``).
-
-    Args:
-        p, ws_q, ws_u, ws_stable: as ``auto_task``.
-        tasks: ``(profile, a, b, duration, center)`` per task, as ``auto_task``'s arguments (rad, Hz, s).
-        cfg: band refinement settings (default ``batch_config`` of the band tasks).
-        max_iter: replaces ``max_iter`` in the default settings of both planners.
-        quiet: no progress bars.
-
-    Returns:
-        One ``planning.TaskResult`` per task. A band result's ``wall_time_s`` is the whole batch's
-        refinement; an input-space result's is that of the input-space batches it ran in (a
-        fallback's adds the band batch's).
-
-    Raises:
-        planning.PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
-            task before anything is refined).
-    """
-    iters = max_iter_override(max_iter)
-    specs = task_specs(p, ws_q, ws_u, ws_stable, tasks)
-    cross = [crosses_straight_pose(t[0], t[1], t[2], t[4]) for t in tasks]
-    band_idx = [i for i, c in enumerate(cross) if not c]
-    cfg = cfg if cfg is not None else batch_config([tasks[i] for i in band_idx] or tasks, **iters)
-    results: list = [None] * len(tasks)
-    if band_idx:
-        for i, r in zip(band_idx, band_batch(p, [specs[i] for i in band_idx], cfg, quiet)):
-            results[i] = r
-    need = [i for i, c in enumerate(cross) if c or not succeeded(results[i], cfg.track_tol)]
-    if need:
-        from . import crossing
-
-        others = crossing.input_batch(p, ws_q, ws_u, ws_stable, [tasks[i] for i in need],
-                                      [input_config(tasks[i], **iters) for i in need], quiet=quiet, numbers=need)
-        for i, other in zip(need, others):
-            results[i] = other if cross[i] else _fallback(results[i], other, cfg.track_tol)
     return results

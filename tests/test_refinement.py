@@ -5,9 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dejax import io, planning, refine, workspace
+from dejax import io, planning, workspace
+from dejax.planning import refinement
 
-CFG = refine.RefineConfig(dt=5e-4, max_iter=80)
+CFG = refinement.RefineConfig(dt=5e-4, max_iter=80)
 CFG_LM = CFG._replace(adam_iter=2)  # hands over to Levenberg-Marquardt early
 BAD = np.array([25.0, 0.0, -12.0, 0.0, 0.0, 0.0])  # a 0.4 mm qy correction: u leaves U (max ≈ 0.80 N)
 
@@ -15,7 +16,7 @@ BAD = np.array([25.0, 0.0, -12.0, 0.0, 0.0, 0.0])  # a 0.4 mm qy correction: u l
 @pytest.fixture(scope="module")
 def specs(tmp_path_factory, params):
     path = tmp_path_factory.mktemp("refine") / "ws.h5"
-    workspace.build_workspace(params, workspace.Grid(200, 200, 400), path, quiet=True)
+    io.stream_workspace(path, params, workspace.Grid(200, 200, 400), quiet=True)
     ws = io.read_workspace(path)
     args = (ws["q"], ws["u"], ws["stable"])
     return [planning.band_task(params, *args, "quintic", np.radians(-24.27), np.radians(-15.0), 0.5),
@@ -24,10 +25,10 @@ def specs(tmp_path_factory, params):
 
 def _loss_and_grad(params, spec, theta):
     """Loss and gradient from the refinement's own compiled step (no update: done=True)."""
-    steps = refine._steps(float(spec.duration), CFG.dt)
-    opt, step = refine.compiled_step(params, CFG, steps)
+    steps = refinement._steps(float(spec.duration), CFG.dt)
+    opt, step = refinement.compiled_step(params, CFG, steps)
     th = jnp.asarray(theta, float)[None]
-    _, _, val, aux, g = step(th, jax.vmap(opt.init)(th), refine.stack([spec]), jnp.ones(1, bool))
+    _, _, val, aux, g = step(th, jax.vmap(opt.init)(th), refinement.stack([spec]), jnp.ones(1, bool))
     return float(val[0]), np.asarray(g[0]), aux
 
 
@@ -45,8 +46,8 @@ def test_gradient_matches_central_differences(params, specs):
     # almost every v.)
     val, g, _ = _loss_and_grad(params, specs[0], BAD)
     assert np.isfinite(val) and np.isfinite(g).all() and np.abs(g).max() > 0
-    check = refine.compiled_check(params, CFG, refine._steps(float(specs[0].duration), CFG.dt))
-    one = refine.stack([specs[0]])
+    check = refinement.compiled_check(params, CFG, refinement._steps(float(specs[0].duration), CFG.dt))
+    one = refinement.stack([specs[0]])
     f = lambda th: float(check(jnp.asarray(th)[None], one)[0][0])  # noqa: E731
     assert np.isclose(f(BAD), val, rtol=1e-12)
     h = 1e-3
@@ -61,9 +62,9 @@ def test_jacobian_matches_central_differences(params, specs):
     # random unit directions against central differences of the residuals (step 1e-4 in θ),
     # 1e-5 relative to the largest entry of J. And loss = |r|², the value the Adam step
     # differentiates, to 1e-12.
-    steps = refine._steps(float(specs[0].duration), CFG.dt)
-    jac_fn = refine.compiled_jacobian(params, CFG, steps)
-    one = refine.stack([specs[0]])
+    steps = refinement._steps(float(specs[0].duration), CFG.dt)
+    jac_fn = refinement.compiled_jacobian(params, CFG, steps)
+    one = refinement.stack([specs[0]])
     j, (r, _) = jac_fn(jnp.asarray(BAD)[None], one)
     j, r = np.asarray(j[0]), np.asarray(r[0])
     assert np.isclose(r @ r, _loss_and_grad(params, specs[0], BAD)[0], rtol=1e-12)
@@ -82,17 +83,17 @@ def test_correction_envelopes():
     # against 1e-12, and the second derivative at t = 0 of the sine's by its closed form.
     theta, T = jnp.array([1.0, -0.5, 0.25, 2.0]), 0.8
     for kind, order in ((0, 3), (1, 2)):
-        f = refine.correction(theta, T, kind)
+        f = refinement.correction(theta, T, kind)
         for t in (0.0, T):
             d = planning.derivatives(f, jnp.array(t))
             assert all(abs(float(x)) < 1e-12 for x in d[:order])
-    d2 = planning.derivatives(refine.correction(theta, T, 1), jnp.array(0.0))[2]
+    d2 = planning.derivatives(refinement.correction(theta, T, 1), jnp.array(0.0))[2]
     cheb_at_minus_one = float(np.polynomial.chebyshev.chebval(-1.0, np.asarray(theta)))
-    assert np.isclose(float(d2), refine.CORRECTION_SCALE * 2.0 / T**2 * cheb_at_minus_one, rtol=1e-12)
-    assert refine.basis_for("quintic", 3.0) == 6
-    assert refine.basis_for("sine", 0.5, 1.0) == 12 and refine.basis_for("sine", 3.0, 2.0) == 36
-    assert refine.config_for([("quintic", 1.0, 0.0), ("sine", 2.0, 2.0)], max_iter=5) == \
-        refine.RefineConfig(basis=24, max_iter=5)
+    assert np.isclose(float(d2), refinement.CORRECTION_SCALE * 2.0 / T**2 * cheb_at_minus_one, rtol=1e-12)
+    assert refinement.basis_for("quintic", 3.0) == 6
+    assert refinement.basis_for("sine", 0.5, 1.0) == 12 and refinement.basis_for("sine", 3.0, 2.0) == 36
+    assert refinement.config_for([("quintic", 1.0, 0.0), ("sine", 2.0, 2.0)], max_iter=5) == \
+        refinement.RefineConfig(basis=24, max_iter=5)
 
 
 THETA0 = np.stack([BAD, 0.5 * BAD])  # the starts of specs[0] and specs[1]
@@ -101,7 +102,7 @@ THETA0 = np.stack([BAD, 0.5 * BAD])  # the starts of specs[0] and specs[1]
 @pytest.fixture(scope="module")
 def singles(params, specs):
     """Each task refined alone from THETA0 (Adam, then Levenberg-Marquardt)."""
-    return [refine.refine_batch(params, refine.stack([s]), CFG_LM, theta0=THETA0[k:k + 1])
+    return [refinement.refine_batch(params, refinement.stack([s]), CFG_LM, theta0=THETA0[k:k + 1])
             for k, s in enumerate(specs)]
 
 
@@ -109,7 +110,7 @@ def _assert_refined(params, spec, r):
     """A one-task refinement's losses are finite up to its stop, and its θ re-planned and
     re-tracked at the full step is feasible, tracked to 1e-5 and its closed-loop u in U."""
     assert np.isfinite(r.loss_history[0, : r.iterations[0] + 1]).all()
-    _, rep, _, emax, _, u_ok = refine.verify(params, spec, r.theta[0])
+    _, rep, _, emax, _, u_ok = refinement.verify(params, spec, r.theta[0])
     assert bool(rep.feasible) and emax < 1e-5 and u_ok
 
 
@@ -129,7 +130,7 @@ def test_default_is_levenberg_marquardt_from_the_start(params, specs):
     # alone makes the plan feasible and tracked within 10 steps, and the result re-planned and
     # re-tracked at the full step is feasible.
     assert CFG.adam_iter == 0
-    r = refine.refine_batch(params, refine.stack([specs[0]]), CFG, theta0=BAD[None])
+    r = refinement.refine_batch(params, refinement.stack([specs[0]]), CFG, theta0=BAD[None])
     assert bool(r.success_refine[0]) and 1 <= r.iterations[0] <= 10
     _assert_refined(params, specs[0], r)
 
@@ -139,9 +140,9 @@ def test_batch_equals_per_task(params, specs, singles, lanes, monkeypatch):
     # Two different tasks (durations 0.5 s each, so the same step) refined in one vmapped call
     # (lanes=8), or in chunks of one task per call (lanes=1), give the per-task results to 1e-9,
     # through both the Adam and the Levenberg-Marquardt phase.
-    monkeypatch.setattr(refine, "STEP_LANES", lanes)
-    monkeypatch.setattr(refine, "LM_LANES", lanes)
-    batch = refine.refine_batch(params, refine.stack(specs), CFG_LM, theta0=THETA0)
+    monkeypatch.setattr(refinement, "STEP_LANES", lanes)
+    monkeypatch.setattr(refinement, "LM_LANES", lanes)
+    batch = refinement.refine_batch(params, refinement.stack(specs), CFG_LM, theta0=THETA0)
     assert batch.success_refine.all() and batch.iterations.max() > CFG_LM.adam_iter
     for k, one in enumerate(singles):
         assert one.iterations[0] == batch.iterations[k]
@@ -152,9 +153,9 @@ def test_refine_task_from_zero_is_feasible_at_once(params, tmp_path):
     # The API behind 'dejax plan --method gradient': a within-side sinusoid is
     # feasible without any correction, so it stops at iteration 0.
     path = tmp_path / "ws.h5"
-    workspace.build_workspace(params, workspace.Grid(200, 200, 400), path, quiet=True)
+    io.stream_workspace(path, params, workspace.Grid(200, 200, 400), quiet=True)
     ws = io.read_workspace(path)
-    r = refine.refine_task(params, ws["q"], ws["u"], ws["stable"], "sine", np.radians(3.0), 1.0, 0.5,
+    r = refinement.refine_task(params, ws["q"], ws["u"], ws["stable"], "sine", np.radians(3.0), 1.0, 0.5,
                            np.radians(-18.0), CFG)
     assert r.iterations == 0 and bool(r.report.feasible) and r.tracking_max < 1e-5
     assert len(r.history["loss"]) == 1 and np.isfinite(r.history["loss"]).all()
@@ -162,29 +163,29 @@ def test_refine_task_from_zero_is_feasible_at_once(params, tmp_path):
 
 def test_crosses_straight_pose():
     # α ranges [rad] that hold α = 0 strictly inside, and ones that do not.
-    assert refine.crosses_straight_pose("quintic", -0.3, 0.2) and refine.crosses_straight_pose("quintic", 0.2, -0.3)
-    assert not refine.crosses_straight_pose("quintic", -0.3, -0.1)
-    assert not refine.crosses_straight_pose("quintic", 0.0, 0.3)  # starts at the straight pose: not across
-    assert refine.crosses_straight_pose("sine", 0.1, 1.0, 0.05)  # 0.05 ± 0.1
-    assert refine.crosses_straight_pose("sine", -0.1, 1.0, 0.05)  # the sign of the amplitude does not matter
-    assert not refine.crosses_straight_pose("sine", 0.1, 1.0, -0.2)
+    assert planning.crosses_straight_pose("quintic", -0.3, 0.2) and planning.crosses_straight_pose("quintic", 0.2, -0.3)
+    assert not planning.crosses_straight_pose("quintic", -0.3, -0.1)
+    assert not planning.crosses_straight_pose("quintic", 0.0, 0.3)  # starts at the straight pose: not across
+    assert planning.crosses_straight_pose("sine", 0.1, 1.0, 0.05)  # 0.05 ± 0.1
+    assert planning.crosses_straight_pose("sine", -0.1, 1.0, 0.05)  # the sign of the amplitude does not matter
+    assert not planning.crosses_straight_pose("sine", 0.1, 1.0, -0.2)
 
 
 def test_auto_task_picks_the_planner(params, monkeypatch):
-    # refine.auto_task's routing, with both planners replaced by stand-ins that record their calls:
+    # planning.auto_task's routing, with both planners replaced by stand-ins that record their calls:
     # a crossing goes to input space only; a band success is returned as is; a band failure falls
     # back to input space, whose result is returned only if it succeeds, with both wall times.
-    from dejax import crossing
+    from dejax.planning import _dispatch as dispatch, input_space
 
     calls = []
 
     from conftest import stand_in_result as fake
 
     outcome = {}
-    monkeypatch.setattr(refine, "refine_task", lambda *a, **k: calls.append("band") or fake("band", outcome["band"], 1.0))
-    monkeypatch.setattr(crossing, "input_task",
+    monkeypatch.setattr(dispatch, "refine_task", lambda *a, **k: calls.append("band") or fake("band", outcome["band"], 1.0))
+    monkeypatch.setattr(dispatch, "input_task",
                         lambda *a, **k: calls.append("input") or fake("input", outcome["input"], 10.0))
-    monkeypatch.setattr(crossing, "goal_met", lambda path: (True, ""))
+    monkeypatch.setattr(dispatch, "goal_met", lambda path: (True, ""))
     ws = (None, None, None)
     cases = [(("quintic", -0.3, 0.2), True, False, ["input"], "input", 10.0),
              (("quintic", -0.3, -0.1), True, True, ["band"], "band", 1.0),
@@ -193,17 +194,17 @@ def test_auto_task_picks_the_planner(params, monkeypatch):
     for (prof, a, b), band_ok, input_ok, want_calls, want_par, want_wall in cases:
         calls.clear()
         outcome.update(band=band_ok, input=input_ok)
-        r = refine.auto_task(params, *ws, prof, a, b, 1.0, -0.2, refine.RefineConfig(), crossing.CrossingConfig())
+        r = planning.auto_task(params, *ws, prof, a, b, 1.0, -0.2, refinement.RefineConfig(), input_space.InputSpaceConfig())
         assert calls == want_calls and r.parametrization == want_par and r.wall_time_s == want_wall
 
 
 def test_auto_batch_routes_like_auto_task(params, monkeypatch):
-    # refine.auto_batch with stand-ins for the band batch and the input-space planner: the tasks
+    # planning.auto_batch with stand-ins for the band batch and the input-space planner: the tasks
     # across the straight pose skip the band batch and go to input space; the others are refined in
     # one band_batch call; a band failure falls back to input space (the crossings and the
     # fallbacks in one input_batch call), kept only if it succeeds, with both wall times.
     from conftest import stand_in_result as fake
-    from dejax import crossing
+    from dejax.planning import _dispatch as dispatch
 
     tasks = [("quintic", -0.3, -0.1, 1.0, 0.0),   # band ok
              ("quintic", -0.3, 0.2, 1.0, 0.0),    # across: input
@@ -211,13 +212,13 @@ def test_auto_batch_routes_like_auto_task(params, monkeypatch):
              ("sine", 0.05, 1.0, 1.0, -0.2)]      # band fails, input fails: band kept
     band_ok, input_ok = {-0.1: True, 0.3: False, 1.0: False}, {0.2: True, 0.3: True, 1.0: False}
     batches, inputs = [], []
-    monkeypatch.setattr(refine, "task_specs", lambda p, q, u, s, ts: [t[2] for t in ts])  # spec := b
-    monkeypatch.setattr(refine, "band_batch", lambda p, specs, cfg, quiet: batches.append(specs)
+    monkeypatch.setattr(dispatch, "task_specs", lambda p, q, u, s, ts: [t[2] for t in ts])  # spec := b
+    monkeypatch.setattr(dispatch, "band_batch", lambda p, specs, cfg, quiet: batches.append(specs)
                         or [fake("band", band_ok[b], 1.0) for b in specs])
-    monkeypatch.setattr(crossing, "input_batch", lambda p, q, u, s, ts, cfgs, **k: inputs.append(
+    monkeypatch.setattr(dispatch, "input_batch", lambda p, q, u, s, ts, cfgs, **k: inputs.append(
                         ([t[2] for t in ts], k["numbers"])) or [fake("input", input_ok[t[2]], 10.0) for t in ts])
-    monkeypatch.setattr(crossing, "goal_met", lambda path: (True, ""))
-    rs = refine.auto_batch(params, None, None, None, tasks)
+    monkeypatch.setattr(dispatch, "goal_met", lambda path: (True, ""))
+    rs = planning.auto_batch(params, None, None, None, tasks)
     # one input-space batch; its errors would name the tasks' places in the whole batch
     assert batches == [[-0.1, 0.3, 1.0]] and inputs == [([0.2, 0.3, 1.0], [1, 2, 3])]
     assert [r.parametrization for r in rs] == ["band", "input", "input", "band"]

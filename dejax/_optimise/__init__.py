@@ -1,0 +1,1 @@
+"""Batch optimisation plumbing shared by the planners: vmapped lanes and Levenberg–Marquardt."""

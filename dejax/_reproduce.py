@@ -1,0 +1,119 @@
+"""``dejax reproduce``: the paper's results on the built-in robot, as one function."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from . import io, plots
+from ._summary import SUMMARY_HEADER, counts_line, input_space_note, summary_row
+from .model import Params
+from .planning import PlanResult, Quintic, Sine
+from .planning import plan_task as plan
+from .workspace import Grid
+
+REPRODUCE_MAX_ITER = 20
+"""Random-retry iterations per task-space case."""
+
+REPRODUCE_GRID = (200, 200, 400)
+"""The paper's (l1, l2, α) grid counts."""
+
+CASES = (
+    ("Fig. 4: quintic -24.27 -> +24.27 deg", Quintic(-24.27, 24.27, 2.0), "fig4"),
+    ("Fig. 5: sine 24 deg 0.5 Hz", Sine(24.0, 0.5, 2.0), "fig5"),
+    ("one side: quintic -24.27 -> -15 deg", Quintic(-24.27, -15.0, 1.0), "side_quintic"),
+    ("one side: sine 5 deg 1 Hz about -15", Sine(5.0, 1.0, 2.0, center=-15.0), "side_sine"),
+)
+"""The planning cases: label, task, file stem."""
+
+
+class ReproduceReport(NamedTuple):
+    """What ``reproduce`` computed.
+
+    Attributes:
+        out_dir: the folder the files were written to.
+        counts: Algorithm 1's counts on the default grid.
+        workspace_s: Algorithm 1's wall time [s].
+        results: ``(label, parametrization, PlanResult)`` per planning case.
+        text: the printed summary.
+    """
+
+    out_dir: pathlib.Path
+    counts: dict
+    workspace_s: float
+    results: list[tuple[str, str, PlanResult]]
+    text: str
+
+
+def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True) -> ReproduceReport:
+    """The paper's results on the built-in robot: workspace, Fig. 3, and the Fig. 4, Fig. 5 and one-side cases.
+
+    Algorithm 1 runs on the 200 × 200 × 400 grid; each case is planned by the paper's random
+    retry in both task-space parametrizations (``band`` and ``paper``), and the crossings (Figs. 4
+    and 5) also in input space; each plan is tracked by PFL. Every trajectory is written to
+    ``out_dir`` as HDF5 with a figure.
+
+    Args:
+        out_dir: output folder (created if missing).
+        quiet: no progress bars on stderr.
+
+    Returns:
+        A ``ReproduceReport``; its ``text`` is the summary ``dejax reproduce`` prints.
+
+    Raises:
+        FileError: an output folder that cannot be created or written.
+    """
+    from ._cache import enable_cache
+
+    enable_cache()
+    out = pathlib.Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise io.FileError(f"cannot create output directory {str(out)!r}: {exc.strerror}") from None
+    p = Params()
+    grid = Grid(*REPRODUCE_GRID)
+    ws_path = out / "workspace.h5"
+    t0 = time.perf_counter()
+    counts = io.stream_workspace(ws_path, p, grid, quiet=quiet)
+    elapsed = time.perf_counter() - t0
+    ws = io.load_workspace(ws_path)
+    fig = out / "fig3_workspace.png"
+    plots.plot_workspace(ws, fig, title=f"Fig. 3: {len(ws)} feasible equilibria ({grid.n1}x{grid.n2}x{grid.na} grid)")
+    deg = np.degrees(ws.q[:, 2])
+    st = ws.stable
+    lines = [f"Algorithm 1 on the default {grid.n1} x {grid.n2} x {grid.na} grid ({elapsed:.1f} s):",
+             "  " + counts_line(counts),
+             f"  alpha spans {deg.min():.2f} .. {deg.max():.2f} deg; {int(st.sum())} stable, {int((~st).sum())} "
+             f"unstable; all stable where |alpha| >= 5 deg: {bool(st[abs(deg) >= 5].all())}",
+             f"  wrote {ws_path} and {fig}"]
+    results, rows = [], []
+    for label, task, stem in CASES:
+        crossing = stem in ("fig4", "fig5")
+        for par in ("band", "paper") + (("input",) if crossing else ()):
+            method = "gradient" if par == "input" else "random"
+            r = plan(p, ws, task, method=method, parametrization=par,
+                     max_iter=None if par == "input" else REPRODUCE_MAX_ITER, quiet=quiet)
+            r.save(out / f"{stem}_{par}.h5")
+            plots.plot_trajectory(r.details, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
+            if r.history is not None:
+                plots.plot_refine_history(r.history, out / f"{stem}_{par}_loss.png",
+                                          title=f"{label}: input space, Adam then Levenberg-Marquardt")
+            rows.append(summary_row(f"{label} [{par}]", r))
+            results.append((label, par, r))
+    lines += [f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "
+              "tracked by PFL (KP=100, KD=10). 'band' plans qy and alpha along the band's exact centreline; "
+              "'paper' fits qy = P10(alpha) and is shown for comparison:", SUMMARY_HEADER, *rows,
+              "Within one side the band parametrization keeps u well inside U where the paper's qy fit does not. "
+              "Planned in task space, the crossings (Figs. 4-5) leave U in both: every zero dynamics is unstable "
+              "near the straight pose for all u in U (docs/algorithms.md). 'input' plans the DEA inputs inside U "
+              "and takes q from the forward dynamics:"]
+    for label, par, r in results:
+        if par == "input":
+            lines.append(f"  {label}: {input_space_note(r)}.")
+    lines.append(f"wrote the trajectories and figures to {out}")
+    return ReproduceReport(out, counts, elapsed, results, "\n".join(lines))

@@ -1,0 +1,142 @@
+"""``dejax plan``: one task, or a batch file of tasks."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+from ._common import UserError, load_params_arg, user_errors
+
+
+def _read_tasks(path) -> list:
+    """The tasks of a ``--batch`` file (a JSON list of batch entries, ``docs/files.md``)."""
+    from .. import planning
+
+    try:
+        raw = json.loads(pathlib.Path(path).read_text())
+    except OSError as exc:
+        raise UserError(f"cannot read task file {str(path)!r}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"task file {str(path)!r} is not valid JSON: {exc}") from None
+    if not isinstance(raw, list) or not raw:
+        raise UserError(f"task file {str(path)!r} must hold a non-empty JSON list of tasks")
+    tasks = []
+    for i, t in enumerate(raw):
+        try:
+            tasks.append(planning.task_from_dict(t))
+        except planning.PlanningError as exc:
+            raise UserError(f"task {i}: {exc}") from None
+    return tasks
+
+
+def _auto_reason(r) -> str:
+    """Why ``--parametrization auto`` kept the planner it did."""
+    from .. import planning
+
+    if r.planner == "input":
+        crossed = planning.crosses_straight_pose(*(r.task.arguments()[i] for i in (0, 1, 2, 4)))
+        return " (the alpha range holds the straight pose)" if crossed else " (the band refinement did not succeed)"
+    return "" if r.success else " (the input-space planner did not succeed either)"
+
+
+def cmd_plan(args) -> int:
+    from .. import io, planning, plots
+    from .._summary import SUMMARY_HEADER, summary_row
+
+    p = load_params_arg(args.params)
+    if args.max_iter is not None and args.max_iter < 0:
+        raise UserError(f"--max-iter {args.max_iter} must be >= 0")
+    if args.batch is not None:
+        return _plan_batch(args, p)
+    if args.quintic is None and args.sine is None:
+        raise UserError("one of --quintic, --sine or --batch is required")
+    if args.duration is None:
+        raise UserError("--duration is required with --quintic or --sine")
+    with user_errors():
+        task = (planning.Quintic(*args.quintic, args.duration) if args.quintic is not None
+                else planning.Sine(*args.sine, args.duration, center=args.center))
+        io.check_writable(args.out)
+        ws = io.load_workspace(args.workspace, params=p)
+        r = planning.plan_task(p, ws, task, method=args.method, parametrization=args.parametrization,
+                          max_iter=args.max_iter, seed=args.seed, quiet=args.quiet)
+        r.save(args.out)
+    title = f"{task.label} ({r.planner}, {args.method})"
+    fig = pathlib.Path(args.out).with_suffix(".png")
+    plots.plot_trajectory(r.details, p, fig, title=title)
+    if r.history is not None:
+        plots.plot_refine_history(r.history, pathlib.Path(args.out).with_name(pathlib.Path(args.out).stem
+                                                                              + "_loss.png"),
+                                  title=f"gradient refinement: {task.label}")
+    if not args.quiet:
+        if args.parametrization == "auto" and args.method == "gradient":
+            print(f"planner (auto): {r.planner}{_auto_reason(r)}")
+        print(SUMMARY_HEADER)
+        print(summary_row(task.label, r))
+        print(f"goal: {r.goal}")
+        print(f"wrote {args.out} and {fig}")
+    return 0
+
+
+def _plan_batch(args, p) -> int:
+    """``dejax plan --batch``: the band tasks refined in one vmapped call, crossings in input space."""
+    from .. import io, planning
+    from .._summary import SUMMARY_HEADER, summary_row
+
+    if args.method != "gradient" or args.parametrization not in ("band", "auto"):
+        raise UserError("--batch plans by gradient (--method gradient) with --parametrization auto (the "
+                        "default: band refinement, input space across the middle or where it fails) or band")
+    tasks = _read_tasks(args.batch)
+    t0 = time.perf_counter()
+    with user_errors():
+        io.check_writable(args.out)
+        ws = io.load_workspace(args.workspace, params=p)
+        results = planning.plan_batch(p, ws, tasks, parametrization=args.parametrization, max_iter=args.max_iter,
+                                      quiet=args.quiet)
+    wall = time.perf_counter() - t0
+    with user_errors():
+        io.write_batch(args.out, p, [r.details for r in results], [t.to_dict() for t in tasks],
+                       [r.success for r in results])
+    if not args.quiet:
+        print(SUMMARY_HEADER)
+        for r in results:
+            print(summary_row(f"{r.task.label} ({r.planner})", r))
+        ok = sum(r.success for r in results)
+        n_in = sum(r.planner == "input" for r in results)
+        print(f"{ok}/{len(results)} succeeded ({n_in} planned in input space); planned in {wall:.1f} s; "
+              f"wrote {args.out}")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``plan`` to the ``dejax`` subparsers."""
+    from ..planning import PLANNERS
+
+    pp = sub.add_parser("plan", help="Algorithm 2: plan and track a trajectory",
+                        description="Algorithm 2: plan a task inside U and track it with PFL. Angles in "
+                                    "degrees, FREQ in Hz, T in s. See docs/algorithms.md for the planners.")
+    pp.add_argument("--workspace", required=True, help="workspace HDF5 file (from 'dejax workspace')")
+    pp.add_argument("--out", required=True, help="trajectory HDF5 file; the figure goes beside it (.png)")
+    prof = pp.add_mutually_exclusive_group()
+    prof.add_argument("--quintic", nargs=2, type=float, metavar=("A0", "A1"),
+                      help="rest-to-rest move from alpha A0 to A1 [deg]")
+    prof.add_argument("--sine", nargs=2, type=float, metavar=("AMP", "FREQ"), help="C + AMP sin(2 pi FREQ t)")
+    pp.add_argument("--center", type=float, default=0.0, help="sine centre C [deg] (default 0)")
+    prof.add_argument("--batch", metavar="TASKS.json",
+                      help="plan many tasks: the band tasks refined in one vmapped call (docs/files.md)")
+    pp.add_argument("--duration", type=float, help="duration T [s] (with --quintic or --sine)")
+    pp.add_argument("--method", choices=["gradient", "random"], default="gradient",
+                    help="gradient (default): refinement through differentiable closed-loop rollouts; "
+                         "random: the paper's random hump retry")
+    pp.add_argument("--parametrization", choices=list(PLANNERS), default="auto",
+                    help="auto (default): input space for a task whose alpha range holds the straight pose, "
+                         "else band, then input if the band plan does not succeed (with --method random: band); "
+                         "band: qy and alpha along the band's centreline; paper: alpha planned, qy = P10(alpha); "
+                         "input: the DEA inputs planned inside U (--method gradient only)")
+    pp.add_argument("--max-iter", type=int, default=None,
+                    help="iterations of the planner that runs (default: random retry 50, band refinement 60, "
+                         "input space 300, 400 for a sine)")
+    pp.add_argument("--seed", type=int, default=0, help="the random retry's seed")
+    pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
+    pp.add_argument("--quiet", action="store_true")
+    pp.set_defaults(func=cmd_plan)

@@ -1,0 +1,26 @@
+"""``dejax reproduce``: a thin caller of ``dejax.reproduce``."""
+
+from __future__ import annotations
+
+from ._common import user_errors
+
+
+def cmd_reproduce(args) -> int:
+    from .._reproduce import reproduce
+
+    with user_errors():
+        report = reproduce(args.out, quiet=args.quiet)
+    if not args.quiet:
+        print(report.text)
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``reproduce`` to the ``dejax`` subparsers."""
+    r = sub.add_parser("reproduce", help="the paper's results on the built-in defaults",
+                       description="Reproduce the paper's results on the built-in model: the workspace "
+                                   "(Algorithm 1) on the 200 x 200 x 400 grid, Fig. 3, and the Fig. 4 "
+                                   "and Fig. 5 planning cases with two within-side moves.")
+    r.add_argument("--out", default="out", help="output directory (default ./out)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_reproduce)

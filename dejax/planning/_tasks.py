@@ -1,0 +1,189 @@
+"""Tasks of the band parametrization as arrays (``TaskSpec``), their results (``TaskResult``) and PFL tracking.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import control
+from ..model import Array, Params
+from ._band import Band, Pins, fit_band, pin_band, plan_band
+from ._common import PlanningError, TimeFn
+from ._profiles import Hump, derivatives
+from ._zero_dynamics import Feasibility, Plan
+
+ALPHA_TOL_DEG = 0.5
+"""Largest allowed gap [deg] between a requested angle and the workspace's nearest equilibrium."""
+
+
+def nearest_equilibrium(ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float,
+                        tol_deg: float = ALPHA_TOL_DEG, near_qx: float | None = None) -> np.ndarray:
+    """The workspace equilibrium nearest in α (stable ones preferred), f64[3].
+
+    With ``near_qx`` [m]: of the equilibria within ``tol_deg`` of α, the one
+    nearest to that qx (α = 0, say, is reached at three places on the band).
+
+    Raises:
+        PlanningError: when no equilibrium lies within ``tol_deg`` of α.
+    """
+    gap = np.abs(ws_q[:, 2] - alpha)
+    if near_qx is not None and (gap <= np.radians(tol_deg)).any():
+        idx = np.nonzero(gap <= np.radians(tol_deg))[0]
+        return ws_q[idx[np.argmin(np.abs(ws_q[idx, 0] - near_qx))]]
+    for mask in (ws_stable.astype(bool), np.ones(len(ws_q), bool)):
+        if mask.any() and gap[mask].min() <= np.radians(tol_deg):
+            k = np.nonzero(mask)[0][np.argmin(gap[mask])]
+            return ws_q[k]
+    lo, hi = np.degrees(ws_q[:, 2].min()), np.degrees(ws_q[:, 2].max())
+    raise PlanningError(f"no equilibrium within {tol_deg} deg of alpha={np.degrees(alpha):.3f} deg in the "
+                        f"workspace (its equilibria span {lo:.2f} .. {hi:.2f} deg)")
+
+
+PARAMETRIZATIONS = ("band", "paper")
+"""``band``: qy and α along the band's exact centreline, walked by a station in
+qx (``plan_band``); ``paper``: α planned, qy = P10(α) fitted over one path
+through A (``fit_qy``). Both add the hump to qy and take qx from eq. (6)."""
+
+
+class TaskResult(NamedTuple):
+    """A planned, tracked trajectory and its reports.
+
+    Attributes:
+        plan, report: the plan and its input-bound report.
+        hump, iterations, wall_time_s: the retry loop's result.
+        parametrization: ``"band"`` or ``"paper"``.
+        path: the fitted path: a ``Band`` or a ``QyFit``.
+        closed_loop: the PFL rollout (``simulate.Rollout``).
+        tracking_max, tracking_rms: max and RMS of ``|q − q_planned|`` over
+            all samples and coordinates [m and rad mixed].
+        closed_loop_u_ok: the saturated closed-loop input stayed in U.
+        history: gradient refinement only: ``{"loss": …, "violation": …}`` per iteration.
+    """
+
+    plan: Plan
+    report: Feasibility
+    hump: Hump
+    iterations: int
+    wall_time_s: float
+    parametrization: str
+    path: object
+    closed_loop: object
+    tracking_max: float
+    tracking_rms: float
+    closed_loop_u_ok: bool
+    history: object = None
+
+
+PIN_WIDTH = 1.5e-3
+"""Largest width [m] of the pins that blend q_start and q_end into the centreline."""
+
+
+class TaskSpec(NamedTuple):
+    """One band-parametrization task as arrays (a pytree, so tasks can be stacked and vmapped).
+
+    Attributes:
+        band, pins: the centreline and its pins (two pins; a sine's second
+            pin has zero weight).
+        kind: 0 for a quintic station, 1 for a sinusoid.
+        x0, x1: quintic: start and end stations [m]; sine: centre and amplitude [m].
+        freq: sine frequency [Hz] (unused for a quintic).
+        duration: T [s].
+        qx0, qxd0: initial qx [m] and q̇x [m/s] of the zero dynamics.
+        q_end: the equilibrium the plan must reach (quintic) or return near (sine), f64[3].
+    """
+
+    band: Band
+    pins: Pins
+    kind: Array
+    x0: Array
+    x1: Array
+    freq: Array
+    duration: Array
+    qx0: Array
+    qxd0: Array
+    q_end: Array
+
+
+def station(spec: TaskSpec, t: Array) -> Array:
+    """The planned station x(t) [m] of a task."""
+    s = jnp.clip(t / spec.duration, 0.0, 1.0)
+    quint = spec.x0 + (spec.x1 - spec.x0) * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+    sine = spec.x0 + spec.x1 * jnp.sin(2.0 * jnp.pi * spec.freq * t)
+    return jnp.where(spec.kind == 0, quint, sine)
+
+
+def plan_spec(p: Params, spec: TaskSpec, qy_correction: TimeFn, dt: float | None = None,
+              steps: int | None = None) -> Plan:
+    """``plan_band`` for a ``TaskSpec`` with a qy correction (a hump, or ``refine``'s basis)."""
+    return plan_band(p, spec.band, spec.pins, lambda t: station(spec, t), qy_correction, spec.qx0,
+                     spec.duration, dt, spec.qxd0, steps)
+
+
+def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+              b: float, duration: float, center: float = 0.0) -> TaskSpec:
+    """Describe one task in the band parametrization (arguments as ``task_planner``)."""
+    if not duration > 0:
+        raise PlanningError(f"duration={duration!r} must be > 0 s")
+    if profile == "quintic":
+        q_start = nearest_equilibrium(ws_q, ws_stable, a)
+        q_end = nearest_equilibrium(ws_q, ws_stable, b)
+        kind, x0, x1, freq = 0, float(q_start[0]), float(q_end[0]), 0.0
+        lo, hi = sorted((x0, x1))
+        pinned = np.stack([q_start, q_end])
+    elif profile == "sine":
+        if not b > 0:
+            raise PlanningError(f"sine frequency {b!r} must be > 0 Hz")
+        lo_q = nearest_equilibrium(ws_q, ws_stable, center - abs(a))
+        hi_q = nearest_equilibrium(ws_q, ws_stable, center + abs(a))
+        # The station swings between the qx of the extreme equilibria, from the
+        # centre equilibrium nearest their midpoint, in the direction that makes
+        # α start towards center + a.
+        q_start = nearest_equilibrium(ws_q, ws_stable, center, near_qx=0.5 * (lo_q[0] + hi_q[0]))
+        q_end = q_start
+        amp_x = float(np.sign(a) * 0.5 * (hi_q[0] - lo_q[0]))
+        kind, x0, x1, freq = 1, float(q_start[0]), amp_x, float(b)
+        lo, hi = x0 - abs(amp_x), x0 + abs(amp_x)
+        pinned = q_start[None]
+    else:
+        raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
+    if hi - lo < 1e-6:
+        raise PlanningError(f"the requested move spans only {(hi - lo) * 1e6:.2f} um of qx; the band "
+                            "parametrization walks qx and cannot plan it (use the paper parametrization)")
+    band = fit_band(p, ws_q, ws_u, lo, hi)
+    pins = pin_band(band, pinned, width=min(PIN_WIDTH, (hi - lo) / 4))
+    if len(pinned) == 1:  # pad to two pins: the second one far away, with zero weight
+        pins = Pins(jnp.concatenate([pins.stations, pins.stations + 1.0]),
+                    jnp.concatenate([pins.weights, jnp.zeros_like(pins.weights)]), pins.width)
+    f = lambda v: jnp.asarray(v, float)  # noqa: E731
+    spec = TaskSpec(band, pins, jnp.asarray(kind), f(x0), f(x1), f(freq), f(duration), f(q_start[0]), f(0.0),
+                    jnp.asarray(q_end))
+    _, xd0, _ = derivatives(lambda t: station(spec, t), jnp.array(0.0))
+    return spec._replace(qxd0=xd0)
+
+
+@functools.lru_cache(maxsize=None)
+def _closed_loop_jit():
+    from .. import simulate
+
+    return jax.jit(simulate.closed_loop, static_argnames=("dt", "saturation", "sample_hold"))
+
+
+def _closed_loop(p, gains, q0, qd0, ref, dt):
+    """The PFL closed loop, compiled once per (shapes, dt) and reused across tasks."""
+    return _closed_loop_jit()(p, gains, q0, qd0, ref, dt=float(dt))
+
+
+def track(p: Params, pl: Plan, dt: float):
+    """PFL closed loop (saturation on) from the plan's start; returns (rollout, max err, RMS err, u in U)."""
+    cl = _closed_loop(p, control.Gains(), pl.q[0], pl.qd[0], pl.ref, dt)
+    err = np.abs(np.asarray(cl.q - pl.q))
+    finite = bool(np.isfinite(err).all())
+    u = np.asarray(cl.u)
+    return (cl, float(err.max()) if finite else float("inf"),
+            float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
+            bool(finite and (u >= 0).all() and (u <= p.u_max).all()))

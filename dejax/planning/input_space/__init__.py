@@ -1,0 +1,64 @@
+"""Crossing the unstable middle by shooting in input space (beyond the paper).
+
+See ``docs/algorithms.md`` ("The input-space planner") for the method. The
+modules: ``_parametrization`` (tasks, settings, the inputs ``u(θ, t) ∈ U`` and
+the rollout), ``_objective`` (residuals and loss), ``_optimise`` (batched Adam
+and Levenberg–Marquardt, restarts) and ``_tasks`` (workspace requests to
+planned, checked and tracked results).
+"""
+
+from ._objective import (
+    LossAux,
+    backwards_deg,
+    end_error,
+    end_tolerance,
+    loss,
+    residuals,
+)
+from ._optimise import (
+    LANES,
+    LM_LANES,
+    RESTART_W_END,
+    Attempt,
+    InputSpaceResult,
+    optimise,
+    optimise_batch,
+    refit,
+    restarts,
+    stack,
+)
+from ._parametrization import (
+    PULL_PEAK,
+    REST_TO_REST,
+    SINE_BUMP_SPACING_S,
+    TRACK_SCALE,
+    TRACK_SINE,
+    InputSpaceConfig,
+    Task,
+    alpha_reference,
+    default_config,
+    initial_theta,
+    inputs,
+    make_sine_task,
+    make_task,
+    rollout,
+    sine_task,
+)
+from ._tasks import (
+    InputPath,
+    arrived,
+    goal_met,
+    input_batch,
+    input_task,
+    plan,
+    plan_record,
+    task_of,
+)
+
+__all__ = [
+    "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "LANES", "LM_LANES",
+    "RESTART_W_END", "Attempt", "InputSpaceResult", "optimise", "optimise_batch", "refit", "restarts", "stack",
+    "PULL_PEAK", "REST_TO_REST", "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
+    "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout",
+    "sine_task", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "task_of",
+]

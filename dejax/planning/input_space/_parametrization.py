@@ -1,0 +1,274 @@
+"""The input-space parametrization: tasks, settings, the inputs u(θ, t) inside U, and the rollout."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ... import model, simulate
+from ...model import Array, Params
+from .._band import pinned_centre
+from .._common import PlanningError
+from .._profiles import sinusoid
+from .._tasks import band_task
+from .._zero_dynamics import FEASIBILITY_TOL
+
+_Q_SCALE = jnp.array([1e-4, 1e-4, 1e-3])  # settle error scales [m, m, rad]
+
+
+_V_SCALE = jnp.array([1e-3, 1e-3, 1e-2])  # [m/s, m/s, rad/s]
+
+
+class InputSpaceConfig(NamedTuple):
+    """Settings of the input-space planner (static: one compilation per config).
+
+    Attributes:
+        basis: number K of Gaussian bumps per input.
+        ramp: envelope ramp at each end, as a fraction of the duration.
+        u_frac: ρ, the largest planned input as a fraction of û (margin for feedback).
+        dt: RK4 step [s] inside the loss (the result is re-planned at the closed loop's step).
+        settle: final fraction of the duration over which the state must sit at (q_end, 0).
+        learning_rate: Adam's step.
+        adam_iter: the largest number of Adam steps (the first phase).
+        max_iter: the largest total number of steps; Levenberg–Marquardt takes those Adam left.
+        w_overshoot: weight of the α-overshoot penalty (scale 0.1°).
+        w_monotone: weight of the backwards-α penalty (scale 0.01 rad/s); 0 = off.
+        w_reg: weight of ``|θ|²``.
+        w_end: weight of the terminal residual ``end_error / end_tolerance`` (rest to rest); 0 = off.
+        restarts: ``input_task`` restarts a rest-to-rest task that failed from the first guess with
+            the tries of ``restarts``; False = no restarts.
+        end_tol_q, end_tol_v: success: final |q − q_end| ≤ end_tol_q [m, m, rad] and
+            |q̇| ≤ end_tol_v [m/s, m/s, rad/s], elementwise.
+        overshoot_tol_deg: success: α overshoots α_end by at most this [deg].
+        backwards_tol_deg: success: α moves backwards by at most this in total [deg]
+            (infinite by default: monotonicity is not required).
+        track_tol_deg: success of a sine: ``|α − α_ref| ≤`` this at every sample [deg].
+    """
+
+    basis: int = 16
+    ramp: float = 0.1
+    u_frac: float = 0.98
+    dt: float = 5e-4
+    settle: float = 0.4
+    learning_rate: float = 0.1
+    adam_iter: int = 150
+    max_iter: int = 300
+    w_overshoot: float = 1.0
+    w_monotone: float = 0.0
+    w_reg: float = 1e-4
+    w_end: float = 0.0
+    restarts: bool = True
+    end_tol_q: tuple = (1e-5, 1e-5, 1e-4)
+    end_tol_v: tuple = (1e-4, 1e-4, 1e-3)
+    overshoot_tol_deg: float = 0.1
+    backwards_tol_deg: float = float("inf")
+    track_tol_deg: float = 0.25
+
+
+REST_TO_REST, TRACK_SINE = 0, 1
+"""``Task.kind``: arrive at q_end at rest, or follow α(t) = center + amp·sin(2π·freq·t)."""
+
+
+TRACK_SCALE = jnp.radians(0.1)
+"""Scale of the α tracking residual of a ``TRACK_SINE`` task [rad]."""
+
+
+SINE_BUMP_SPACING_S = 1.0 / 12.0
+"""Largest spacing of a sine plan's input bumps [s] (``default_config``)."""
+
+
+def default_config(profile: str, amp: float = 0.0, duration: float = 1.0) -> InputSpaceConfig:
+    """The settings ``dejax plan`` and ``dejax reproduce`` use for a profile.
+
+    A rest-to-rest move (``"quintic"``) keeps the defaults. A sine of amplitude ``amp`` [rad]
+    over ``duration`` [s] gets 300 Adam steps of 400, the tolerance
+    ``min(0.25°, 5 % of |amp|)``, and ``max(25, ⌈12 T⌉ + 1)`` bumps: at least 25 (the Fig. 5
+    swing crosses the middle three times; with 16, Adam + LM stalled 3.6° off the sine), and
+    at most ``SINE_BUMP_SPACING_S`` apart (the 22°, 0.25 Hz crossing sine of 3 s stalled 2.0°
+    off with 25 bumps, 0.125 s apart, and met 0.25° with 37).
+    """
+    if profile == "sine":
+        basis = max(25, int(np.ceil(duration / SINE_BUMP_SPACING_S - 1e-9)) + 1)
+        return InputSpaceConfig(basis=basis, adam_iter=300, max_iter=400,
+                              track_tol_deg=min(0.25, 0.05 * abs(float(np.degrees(amp)))))
+    return InputSpaceConfig()
+
+
+class Task(NamedTuple):
+    """One input-space task (a pytree of arrays).
+
+    Attributes:
+        q_start, q_end: equilibria to leave and reach, f64[3] (a sine: q_end = q_start).
+        u_start, u_end: their static inputs [N], f64[2].
+        duration: T [s].
+        kind: ``REST_TO_REST`` or ``TRACK_SINE``.
+        qd_start: initial velocity [m/s, m/s, rad/s], f64[3] (zero for rest to rest).
+        amp, freq, center: the sine's amplitude [rad], frequency [Hz] and centre [rad].
+    """
+
+    q_start: Array
+    q_end: Array
+    u_start: Array
+    u_end: Array
+    duration: Array
+    kind: Array = jnp.asarray(REST_TO_REST)
+    qd_start: Array = jnp.zeros(3)
+    amp: Array = jnp.asarray(0.0)
+    freq: Array = jnp.asarray(0.0)
+    center: Array = jnp.asarray(0.0)
+
+
+def alpha_reference(task: Task, t: Array) -> Array:
+    """A ``TRACK_SINE`` task's α(t) = center + amp·sin(2π·freq·t) [rad] (``sinusoid``)."""
+    return sinusoid(task.amp, task.freq, task.center)(t)
+
+
+def make_task(p: Params, q_start: Array, q_end: Array, duration: float) -> Task:
+    """A ``Task`` between two equilibria (their static inputs must lie in U).
+
+    Raises:
+        PlanningError: for a duration ≤ 0 or an end whose static input is outside U.
+    """
+    if not duration > 0:
+        raise PlanningError(f"duration={duration!r} must be > 0 s")
+    us = []
+    for name, q in (("start", q_start), ("end", q_end)):
+        u = np.asarray(model.static_input(p, jnp.asarray(q)))
+        if not ((u >= -FEASIBILITY_TOL * p.u_max).all() and (u <= p.u_max * (1 + 1e-9)).all()):
+            raise PlanningError(f"the {name} pose's static input {u.tolist()} N is outside "
+                                         f"U = [0, {p.u_max:.4f}] N")
+        us.append(jnp.asarray(np.clip(u, 0.0, p.u_max)))
+    return Task(jnp.asarray(q_start, float), jnp.asarray(q_end, float), us[0], us[1], jnp.asarray(float(duration)))
+
+
+def make_sine_task(p: Params, q_start: Array, qd_start: Array, amp: float, freq: float, duration: float) -> Task:
+    """A ``TRACK_SINE`` task: follow α(t) = α_start + amp·sin(2π·freq·t) from ``(q_start, qd_start)``.
+
+    Raises:
+        PlanningError: for a duration or frequency ≤ 0, or a start whose static input is outside U.
+    """
+    if not freq > 0:
+        raise PlanningError(f"sine frequency {freq!r} must be > 0 Hz")
+    task = make_task(p, q_start, q_start, duration)
+    return task._replace(kind=jnp.asarray(TRACK_SINE), qd_start=jnp.asarray(qd_start, float),
+                         amp=jnp.asarray(float(amp)), freq=jnp.asarray(float(freq)), center=task.q_start[2])
+
+
+def sine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, amp: float, freq: float,
+              center: float, duration: float) -> Task:
+    """The ``TRACK_SINE`` task of a workspace: the band parametrization's start, moving along the band.
+
+    q_start is the centre equilibrium that ``band_task`` starts its sine from; the
+    initial velocity is the pinned centreline's tangent there, scaled so that
+    ``α̇(0) = 2π·freq·amp``.
+
+    Raises:
+        PlanningError: for bad arguments (as ``band_task``), or a band with no α slope there.
+    """
+    spec = band_task(p, ws_q, ws_u, ws_stable, "sine", amp, freq, duration, center)
+    tangent = np.asarray(jax.jacfwd(lambda x: pinned_centre(spec.band, spec.pins, x))(spec.x0))
+    if abs(tangent[2]) < 1e-9:
+        raise PlanningError("the band has no alpha slope at the sine's start pose")
+    qd0 = tangent * (2.0 * np.pi * freq * amp) / tangent[2]
+    return make_sine_task(p, np.asarray(spec.q_end), qd0, amp, freq, duration)
+
+
+def _smoothstep(x: Array) -> Array:
+    x = jnp.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+_EPS = 1e-4
+"""Floor of ``ū / (ρ û)`` inside the logit, so that a 0 V end pose has a finite offset."""
+
+
+def _basis(cfg: InputSpaceConfig, s: Array) -> Array:
+    """The Gaussian bumps ``φ_k(s)`` at normalised times s, f64[..., K]."""
+    centres = jnp.linspace(0.0, 1.0, cfg.basis)
+    width = 1.0 / (cfg.basis - 1)
+    return jnp.exp(-0.5 * ((s[..., None] - centres) / width) ** 2)
+
+
+def _fit(cfg: InputSpaceConfig, s: Array, target: Array) -> Array:
+    """Least-squares coefficients f64[2, K] of ``target`` (f64[2, S], at the normalised times s) in the bumps."""
+    return jnp.linalg.lstsq(_basis(cfg, s), target.T)[0].T
+
+
+def _static_blend(task: Task, cfg: InputSpaceConfig, s: Array) -> Array:
+    """ū(s) [N] at a normalised time s: u_start over the first ramp, u_end over the last one, a
+    smoothstep between, f64[2]."""
+    return task.u_start + (task.u_end - task.u_start) * _smoothstep((s - cfg.ramp) / (1.0 - 2.0 * cfg.ramp))
+
+
+def _offset(p: Params, task: Task, cfg: InputSpaceConfig, s: Array) -> Array:
+    """``logit(ū / (ρ û))``: with this offset θ = 0 plans exactly the static blend ū."""
+    x = jnp.clip(_static_blend(task, cfg, s) / (cfg.u_frac * p.u_max), _EPS, 1.0 - _EPS)
+    return jnp.log(x) - jnp.log1p(-x)
+
+
+def inputs(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, t: Array) -> Array:
+    """The planned input u(t) [N], f64[2], at a time t [s] (in U for every θ, f64[2, K])."""
+    s = t / task.duration
+    env = _smoothstep(s / cfg.ramp) * _smoothstep((1.0 - s) / cfg.ramp)
+    env = jnp.where(task.kind == TRACK_SINE, 1.0, env)  # a swing starts and ends moving: no hand-over
+    w = _offset(p, task, cfg, s) + theta @ _basis(cfg, s)
+    return (1.0 - env) * _static_blend(task, cfg, s) + env * cfg.u_frac * p.u_max * jax.nn.sigmoid(w)
+
+
+def initial_theta(p: Params, task: Task, cfg: InputSpaceConfig) -> Array:
+    """The physical first guess: a DEA switches on to pull α out of a well, the other holds ū.
+
+    Increasing α is pulled by DEA 2, decreasing α by DEA 1 (the default robot's geometry).
+    Rest to rest, the DEA pulling towards q_end rises from ``logit(ū)`` to ``PULL_PEAK`` at
+    0.4 T along a Gaussian of width 0.15 T. On a sine, DEA 1 pulls while α_ref climbs down
+    out of the upper well (α_ref above its centre and falling) and DEA 2 while it climbs out of
+    the lower one, with the weight ``(−d·ḋ)⁺ / max``, ``d = α_ref − centre``; falling into the
+    other well needs no pull. The profiles are fitted in the basis by least squares.
+    """
+    s = jnp.linspace(0.0, 1.0, 8 * cfg.basis)
+    off = jax.vmap(lambda si: _offset(p, task, cfg, si))(s)
+    # rest to rest
+    up = task.q_end[2] > task.q_start[2]
+    bump = jnp.exp(-(((s - 0.4) / 0.15) ** 2))
+    rest_w = jnp.stack([jnp.where(up, 0.0, 1.0) * bump, jnp.where(up, 1.0, 0.0) * bump])
+    # a sine
+    t = s * task.duration
+    d = alpha_reference(task, t) - task.center
+    dd = jax.vmap(jax.grad(lambda tk: alpha_reference(task, tk)))(t)
+    climb = jax.nn.relu(-d * dd)
+    climb = climb / jnp.maximum(jnp.max(climb), 1e-30)
+    sine_w = jnp.stack([climb * (d > 0), climb * (d < 0)])
+    weight = jnp.where(task.kind == REST_TO_REST, rest_w, sine_w)  # f64[2, S]
+    return _fit(cfg, s, weight * (PULL_PEAK - off.T))
+
+
+PULL_PEAK = 1.4
+"""The first guess's peak logit of the pulling DEA (σ = 0.80, so u ≈ 0.78 û)."""
+
+
+def rollout(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps: int) -> simulate.Rollout:
+    """RK4 rollout of eq. (1) from (q_start, qd_start) under u(t), u evaluated at every stage time.
+
+    Returns:
+        A ``simulate.Rollout`` on ``steps + 1`` samples; ``u`` is u(t) at the samples.
+    """
+    dt = task.duration / steps
+
+    def f(x):  # x = [q, q̇, t]
+        return jnp.concatenate([simulate.plant_rhs(p, x[:6], inputs(p, task, theta, cfg, x[6])), jnp.ones(1)])
+
+    def step(x, _):
+        return simulate.rk4_step(f, x, dt), x
+
+    x0 = jnp.concatenate([task.q_start, task.qd_start, jnp.zeros(1)])
+    # Measured on the 2-core CPU (a 2 s crossing, 4000 steps; session 10): an Adam step takes
+    # 104 ms as written, 161 and 194 ms with the scan unrolled 4 and 8 times (compiling 2× and
+    # 3.6× longer), and 284 ms without the checkpoint (the stored residuals cost more than the
+    # recomputation). The forward rollout alone takes 15 ms.
+    xN, xs = jax.lax.scan(jax.checkpoint(step), x0, None, length=steps)
+    xs = jnp.concatenate([xs, xN[None]])
+    u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
+    return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)

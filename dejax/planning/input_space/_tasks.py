@@ -1,0 +1,187 @@
+"""Input-space tasks from workspace requests, planned, checked and tracked."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ... import model, simulate
+from ...model import Array, Params
+from .._common import PlanningError, each_task
+from .._retry import NO_HUMP
+from .._tasks import TaskResult, nearest_equilibrium, track
+from .._zero_dynamics import Plan, feasibility, plan_from_samples
+from ._objective import end_error, end_tolerance
+from ._optimise import InputSpaceResult, _steps, optimise_batch, refit, restarts
+from ._parametrization import (
+    TRACK_SINE,
+    InputSpaceConfig,
+    Task,
+    alpha_reference,
+    make_task,
+    rollout,
+    sine_task,
+)
+
+
+def plan(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig = InputSpaceConfig(),
+         dt: float = simulate.DEFAULT_DT) -> Plan:
+    """The plan of an input profile: the rollout at step dt, with q̈ from eq. (1) and u by inverse dynamics."""
+    r = rollout(p, task, jnp.asarray(theta), cfg, _steps(float(task.duration), dt))
+    qdd = jax.vmap(lambda q, qd, u: model.forward_dynamics(p, q, qd, u))(r.q, r.qd, r.u)
+    return plan_from_samples(p, r.t, r.q, r.qd, qdd)
+
+
+def plan_record(task: dict, theta, config: dict) -> tuple[Task, np.ndarray, InputSpaceConfig]:
+    """An input-space plan from its JSON-able parts, as a trajectory file stores them.
+
+    Args:
+        task: the ``Task`` fields as lists of numbers (``kind`` an integer).
+        theta: the coefficients, f64[2, K].
+        config: the ``InputSpaceConfig`` fields (tuples as lists).
+
+    Returns:
+        ``(task, θ, config)``, ready for ``plan``.
+    """
+    t = Task(**{k: jnp.asarray(v, float) for k, v in task.items()})
+    cfg = {k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()}
+    return t._replace(kind=jnp.asarray(int(task["kind"]))), np.asarray(theta, float), InputSpaceConfig(**cfg)
+
+
+class InputPath(NamedTuple):
+    """What the ``input`` parametrization stores as its path: the coefficients, the task and
+    how close the plan came to its goal: ``end_error`` (f64[6]) and, for a sine, ``track_deg``, the
+    largest ``|α − α_ref|`` [deg] (NaN rest to rest)."""
+
+    theta: np.ndarray
+    task: Task
+    config: InputSpaceConfig
+    end_error: np.ndarray
+    track_deg: float
+
+
+def arrived(end_err: Array, cfg: InputSpaceConfig) -> bool:
+    """The plan ends at q_end at rest: ``|end_error| ≤ end_tolerance(cfg)`` elementwise."""
+    return bool(np.all(np.abs(np.asarray(end_err)) <= np.asarray(end_tolerance(cfg))))
+
+
+def goal_met(path: InputPath) -> tuple[bool, str]:
+    """Whether an input-space plan reached its goal, and a one-line note saying which goal."""
+    if int(path.task.kind) == TRACK_SINE:
+        ok = path.track_deg <= path.config.track_tol_deg
+        return ok, (f"alpha within {path.config.track_tol_deg:g} deg of the sine: {ok} "
+                    f"(max |alpha - alpha_ref| = {path.track_deg:.3f} deg)")
+    ok = arrived(path.end_error, path.config)
+    return ok, f"arrives at q_end at rest: {ok}"
+
+
+def task_of(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+            b: float, duration: float, center: float = 0.0) -> Task:
+    """The input-space ``Task`` of a workspace move (arguments as ``input_task``).
+
+    Raises:
+        PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
+    """
+    if profile == "quintic":
+        return make_task(p, nearest_equilibrium(ws_q, ws_stable, a),
+                         nearest_equilibrium(ws_q, ws_stable, b), duration)
+    if profile == "sine":
+        return sine_task(p, ws_q, ws_u, ws_stable, a, b, center, duration)
+    raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
+
+
+def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
+               b: float, duration: float, center: float = 0.0, cfg: InputSpaceConfig = InputSpaceConfig(),
+               dt: float = simulate.DEFAULT_DT, quiet: bool = True) -> TaskResult:
+    """Plan a move in input space, then track it with PFL.
+
+    Args:
+        p: model parameters.
+        ws_q, ws_u, ws_stable: the workspace's equilibria, inputs and stability flags.
+        profile: ``"quintic"``: rest to rest between the workspace equilibria nearest to
+            α = a and α = b [rad]; ``"sine"``: follow α = center + a·sin(2π·b·t) (a [rad],
+            b [Hz], center [rad]) from the band parametrization's start (``sine_task``).
+        duration: T [s].
+        cfg: settings; a rest-to-rest task that fails with them is restarted (``restarts``).
+        dt: step of the final plan and closed loop [s].
+        quiet: no progress bar.
+
+    Returns:
+        A ``TaskResult`` with ``parametrization = "input"``; ``path`` is an ``InputPath``
+        whose config is the one that succeeded (else ``cfg``), ``history`` that run's, and
+        ``iterations`` and ``wall_time_s`` the totals over the runs.
+
+    Raises:
+        PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
+    """
+    task = task_of(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
+    return _solve(p, [task], [cfg], dt, quiet)[0]
+
+
+def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, tasks: list[tuple],
+                cfgs: list[InputSpaceConfig], dt: float = simulate.DEFAULT_DT, quiet: bool = True,
+                numbers: list[int] | None = None) -> list[TaskResult]:
+    """``input_task`` for many tasks: the tasks of one kind, config and step count are optimised together
+    (``optimise_batch``), restarts included.
+
+    Args:
+        p, ws_q, ws_u, ws_stable, dt, quiet: as ``input_task``.
+        tasks: ``(profile, a, b, duration, center)`` per task, as ``input_task``'s arguments.
+        cfgs: the settings of each task.
+        numbers: each task's number in error messages (default 0, 1, …; a caller planning part of
+            its batch here passes the tasks' places in the whole batch).
+
+    Returns:
+        One ``TaskResult`` per task, as ``input_task``'s; ``wall_time_s`` is that of the
+        batches the task ran in.
+
+    Raises:
+        PlanningError: ``task i: …`` for a task that cannot be set up (checked for every
+            task before anything runs).
+    """
+    built = each_task(lambda *task: task_of(p, ws_q, ws_u, ws_stable, *task), tasks, numbers)
+    return _solve(p, built, list(cfgs), dt, quiet)
+
+
+def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float,
+           quiet: bool) -> list[TaskResult]:
+    """Optimise the tasks in groups of one (kind, config, step count), each group through its restart
+    chain, then re-plan each at dt and track it."""
+    groups: dict = {}
+    for i, (t, c) in enumerate(zip(tasks, cfgs)):
+        groups.setdefault((int(t.kind), c, _steps(float(t.duration), c.dt)), []).append(i)
+    chosen: list = [None] * len(tasks)
+    iterations, wall = np.zeros(len(tasks), int), np.zeros(len(tasks))
+    for (_, cfg, _), members in groups.items():
+        pending, attempts = members, restarts(tasks[members[0]], cfg)
+        final: list[dict] = []  # per try: task → its final θ
+        for n, (c, warm) in enumerate(attempts):
+            theta0 = None if warm is None else np.stack([refit(final[warm][i], attempts[warm].config, c)
+                                                         for i in pending])
+            out = optimise_batch(p, [tasks[i] for i in pending], c, theta0, quiet=quiet)
+            final.append({i: r.theta for i, r in zip(pending, out)})
+            for i, r in zip(pending, out):
+                iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+                if n == 0 or r.success:
+                    chosen[i] = (r, c)
+            pending = [i for i, r in zip(pending, out) if not r.success]
+            if not pending:
+                break
+    return [_input_result(p, t, res, c, int(n), float(w), dt)
+            for t, (res, c), n, w in zip(tasks, chosen, iterations, wall)]
+
+
+def _input_result(p: Params, task: Task, res: InputSpaceResult, cfg: InputSpaceConfig, iterations: int,
+                  wall_s: float, dt: float) -> TaskResult:
+    """The ``TaskResult`` of an optimised task: re-planned at dt, checked and tracked."""
+    pl = plan(p, task, res.theta, cfg, dt)
+    rep = feasibility(p, pl)
+    cl, emax, erms, u_ok = track(p, pl, dt)
+    end = np.asarray(end_error(task, pl.q[-1], pl.qd[-1]))
+    track_deg = (float(np.degrees(np.abs(np.asarray(pl.q[:, 2] - alpha_reference(task, pl.t))).max()))
+                 if int(task.kind) == TRACK_SINE else float("nan"))
+    return TaskResult(pl, rep, NO_HUMP, iterations, wall_s, "input",
+                               InputPath(res.theta, task, cfg, end, track_deg), cl, emax, erms, u_ok, res.history)
