@@ -1,19 +1,22 @@
-"""Research example: the Python API from workspace to a planned, tracked trajectory.
+"""Research example: the public Python API, from two robots' workspaces to planned, tracked trajectories.
 
-Copy and adapt. It builds the workspace on the paper's grid (≈ 6 s), plans a
-quintic move within one side with the paper's Algorithm 2, tracks it with
-the PFL controller in closed loop, and saves a figure.
+Copy and adapt. Nothing here touches a private name or reads back a file it
+wrote: the workspaces stay in memory. It computes the workspace of the default
+robot and of a stiffer variant on the paper's grid, plans a rest-to-rest move
+and a sine on one side, plans a small batch, and saves the results with a
+figure. About two minutes on a 2-core CPU.
 
 Usage: python scripts/example_plan.py [--out DIR]
 """
 
 import argparse
+import dataclasses
 import pathlib
 
 import numpy as np
 
 import dejax
-from dejax import control, io, planning, plots, simulate, workspace
+from dejax import plots
 
 
 def main():
@@ -22,39 +25,34 @@ def main():
     out = pathlib.Path(ap.parse_args().out)
     out.mkdir(parents=True, exist_ok=True)
 
-    p = dejax.Params()  # or dejax.load_params("my_robot.json")
+    robots = {"default": dejax.Params(),  # or dejax.load_params("my_robot.json")
+              "stiffer": dataclasses.replace(dejax.Params(), E_beam=1.05 * dejax.Params().E_beam)}
+    grid = dejax.Grid(200, 200, 400)  # the paper's (l1, l2, alpha) grid
 
-    # Algorithm 1: every feasible equilibrium on the (l1, l2, alpha) grid.
-    io.stream_workspace(out / "workspace.h5", p, workspace.Grid(200, 200, 400), quiet=True)
-    ws = io.read_workspace(out / "workspace.h5")
+    for name, p in robots.items():
+        # Algorithm 1: every feasible equilibrium on the grid, in memory.
+        ws = dejax.compute_workspace(p, grid)
+        lo, hi = ws.alpha_range_deg()
+        print(f"{name}: {len(ws)} feasible equilibria, alpha {lo:.2f} .. {hi:.2f} deg, "
+              f"{int(ws.stable.sum())} stable")
 
-    # Start and end: stable equilibria on the qx > 0 side.
-    q_start = planning.nearest_equilibrium(ws["q"], ws["stable"], np.radians(-24.0))
-    q_end = planning.nearest_equilibrium(ws["q"], ws["stable"], np.radians(-12.0))
+        # Algorithm 2 on one side, planned by gradient refinement and tracked by PFL.
+        move = dejax.plan(p, ws, dejax.Quintic(-24.0, -12.0, 1.5))
+        swing = dejax.plan(p, ws, dejax.Sine(3.0, 1.0, 2.0, center=-18.0))
+        for r in (move, swing):
+            print(f"  {r.task.label}: success {r.success} ({r.planner}); {r.goal}")
+            print(f"    u in [{float(np.min(r.plan.u)):.4f}, {float(np.max(r.plan.u)):.4f}] N, "
+                  f"max closed-loop error {r.tracking_max:.2e}")
+        move.save(out / f"{name}_move.h5")
+        plots.plot_plan(move, out / f"{name}_move.png")
 
-    # Algorithm 2, band parametrization, step by step: the band's exact
-    # centreline between the two stations (qx), pinned onto both ends; qy and
-    # alpha walk along it with a quintic station x(t); qx from the zero dynamics.
-    T, dt = 1.5, simulate.DEFAULT_DT
-    lo, hi = sorted((q_start[0], q_end[0]))
-    band = planning.fit_band(p, ws["q"], ws["u"], lo, hi)
-    pins = planning.pin_band(band, np.stack([q_start, q_end]), width=min(planning.PIN_WIDTH, (hi - lo) / 4))
-    station = planning.quintic(q_start[0], q_end[0], T)
-    plan = planning.plan_band(p, band, pins, station, lambda t: 0.0 * t, q_start[0], T, dt)
-    report = planning.feasibility(p, plan)
-    print(f"feasible: {bool(report.feasible)}, u in [{float(report.u_min):.4f}, {float(report.u_max):.4f}] N "
-          f"(u_max = {float(p.u_max):.4f} N)")
+        # Many tasks at once: the band tasks are refined together in vmapped calls.
+        batch = dejax.plan_batch(p, ws, [dejax.Quintic(-24.0, a, 1.0) for a in (-20.0, -16.0, -12.0)])
+        print(f"  batch: {sum(r.success for r in batch)}/{len(batch)} succeeded")
 
-    # Track za*(t) with eq. (3), saturation on, from the start equilibrium.
-    cl = simulate.closed_loop(p, control.Gains(kp=100.0, kd=10.0), plan.q[0], plan.qd[0], plan.ref, dt)
-    err = np.abs(np.asarray(cl.q - plan.q)).max()
-    print(f"max closed-loop task-space error: {err:.2e}")
-
-    # The same in one call (with the paper's random retry), and a figure;
-    # parametrization="paper" gives the paper's qy = P10(alpha) instead.
-    r = planning.run_task(p, ws["q"], ws["u"], ws["stable"], "quintic", q_start[2], q_end[2], T)
-    plots.plot_trajectory(r, p, out / "example_plan.png", title="quintic -24 -> -12 deg, 1.5 s (band)")
-    print(f"wrote {out / 'example_plan.png'}")
+        ws.save(out / f"{name}_workspace.h5")
+    again = dejax.load_workspace(out / "default_workspace.h5", params=robots["default"])
+    print(f"read back {len(again)} equilibria; wrote the files to {out}")
 
 
 if __name__ == "__main__":

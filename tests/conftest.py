@@ -37,6 +37,12 @@ def params():
 
 
 @pytest.fixture(scope="session")
+def paper_workspace(params):
+    """Algorithm 1 on the paper's 200 × 200 × 400 grid (16 M points), computed once per test process."""
+    return dejax.compute_workspace(params, dejax.Grid(200, 200, 400))
+
+
+@pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(20261215)
 

@@ -5,20 +5,18 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from dejax import control, io, model, planning, simulate, workspace
+from dejax import control, model, planning, simulate, workspace
 from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
 DT = 1e-4
 
 
 @pytest.fixture(scope="module")
-def ws(tmp_path_factory, params):
-    path = tmp_path_factory.mktemp("plan") / "ws.h5"
+def ws(paper_workspace):
     # The reproduce grid. The paper parametrization is sensitive to which
     # equilibria the qy fit sees: on a 120 x 120 x 240 grid the within-side
-    # sinusoid below diverges (see the README).
-    io.stream_workspace(path, params, workspace.Grid(200, 200, 400), quiet=True)
-    return io.read_workspace(path)
+    # sinusoid below diverges (docs/algorithms.md).
+    return paper_workspace
 
 
 def side_move(params, ws, alpha_end_deg, duration):

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dejax import io, planning, workspace
+from dejax import planning
 from dejax.planning import refinement
 
 CFG = refinement.RefineConfig(dt=5e-4, max_iter=80)
@@ -14,10 +14,8 @@ BAD = np.array([25.0, 0.0, -12.0, 0.0, 0.0, 0.0])  # a 0.4 mm qy correction: u l
 
 
 @pytest.fixture(scope="module")
-def specs(tmp_path_factory, params):
-    path = tmp_path_factory.mktemp("refine") / "ws.h5"
-    io.stream_workspace(path, params, workspace.Grid(200, 200, 400), quiet=True)
-    ws = io.read_workspace(path)
+def specs(paper_workspace, params):
+    ws = paper_workspace
     args = (ws["q"], ws["u"], ws["stable"])
     return [planning.band_task(params, *args, "quintic", np.radians(-24.27), np.radians(-15.0), 0.5),
             planning.band_task(params, *args, "sine", np.radians(3.0), 1.0, 0.5, np.radians(-18.0))]
@@ -149,12 +147,10 @@ def test_batch_equals_per_task(params, specs, singles, lanes, monkeypatch):
         assert np.abs(one.theta[0] - batch.theta[k]).max() <= 1e-9 * max(1.0, np.abs(one.theta[0]).max())
 
 
-def test_refine_task_from_zero_is_feasible_at_once(params, tmp_path):
+def test_refine_task_from_zero_is_feasible_at_once(params, paper_workspace):
     # The API behind 'dejax plan --method gradient': a within-side sinusoid is
     # feasible without any correction, so it stops at iteration 0.
-    path = tmp_path / "ws.h5"
-    io.stream_workspace(path, params, workspace.Grid(200, 200, 400), quiet=True)
-    ws = io.read_workspace(path)
+    ws = paper_workspace
     r = refinement.refine_task(params, ws["q"], ws["u"], ws["stable"], "sine", np.radians(3.0), 1.0, 0.5,
                            np.radians(-18.0), CFG)
     assert r.iterations == 0 and bool(r.report.feasible) and r.tracking_max < 1e-5

@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 from scipy.optimize import brentq
 
-import dejax
 from dejax import io, model, workspace
 from reference import sympy_gz_functions
 
@@ -174,12 +173,11 @@ def test_refinement_finds_more_feasible_points_per_evaluation(tmp_path, params, 
     assert set(np.unique(ws["level"])) == {0, 1, 2}
 
 
-def test_paper_grid_reproduces_design_figures(params, tmp_path):
-    # design.md §3 on 200 × 200 × 400: ≈ 505 feasible (±5 %), α spans ≈ ±24.95°,
+def test_paper_grid_reproduces_design_figures(paper_workspace):
+    # The default robot on 200 × 200 × 400: ≈ 505 feasible (±5 %), α spans ≈ ±24.95°,
     # ≈ 426 stable and 79 unstable, every point with |α| ≥ 5° stable.
-    out = tmp_path / "paper.h5"
-    c = io.stream_workspace(out, params, workspace.Grid(200, 200, 400), quiet=True)
-    ws = io.read_workspace(out)
+    ws = paper_workspace
+    c = ws.counts
     n = len(ws["q"])
     assert abs(n - 505) <= 0.05 * 505
     deg = np.degrees(ws["q"][:, 2])

@@ -117,3 +117,9 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> None:
         fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
+
+
+def plot_plan(result, path, title: str | None = None) -> None:
+    """``plot_trajectory`` of a ``dejax.PlanResult`` (planned and closed-loop q(t), u(t)), saved to ``path``."""
+    plot_trajectory(result.details, result.params, path,
+                    title=title or f"{result.task.label} ({result.planner}, success {result.success})")
