@@ -31,7 +31,7 @@ def test_help_and_version():
     (["--alpha", "10", "-10"], "alpha range"),
     (["--shard", "2/2"], "shard 2/2 is invalid"),
     (["--shard", "x"], "invalid shard"),
-    (["--refine", "-1"], "refine=-1"),
+    (["--levels", "-1"], "levels=-1"),
 ])
 def test_workspace_bad_input(tmp_path, extra, message):
     out = tmp_path / "w.h5"
@@ -122,7 +122,7 @@ def test_plan_end_to_end(tmp_path, small_workspace):
     (["--quintic", "-24", "-15", "--duration", "1", "--method", "annealing"], "invalid choice"),
     (["--sine", "2", "0", "--duration", "1"], "frequency"),
     (["--quintic", "-24", "24", "--duration", "1", "--parametrization", "input", "--method", "random"],
-     "use it with --method gradient"),
+     "use it with method 'gradient'"),
 ])
 def test_plan_bad_input(tmp_path, small_workspace, extra, message):
     out = tmp_path / "t.h5"

@@ -1,4 +1,4 @@
-"""The input-space crossing planner (dejax.crossing): inputs in U, rollout vs SciPy, plan consistency,
+"""The input-space crossing planner (dejax.planning.input_space): inputs in U, rollout vs SciPy, plan consistency,
 the Fig. 4 crossing and its optimiser.
 
 The Fig. 4 solution θ in ``tests/fig4_crossing_theta.json`` (between the exact
@@ -103,7 +103,6 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     # u in U at every sample; Fig. 4 arrives at q_end at rest (−24.25° → +24.24°); Fig. 5 keeps α
     # within 0.25° of 24° sin(πt) (0.233° measured); the PFL closed loop (saturation on) tracks each
     # to < 1e-8 (m, rad; measured 1.9e-10 and 2.2e-9).
-    from dejax import io
 
     d = json.loads(REPRODUCE_FILE.read_text())[case]
     task, theta, cfg = input_space.plan_record(d["task"], d["theta"], d["config"])
@@ -259,8 +258,8 @@ def test_refit_keeps_the_bump_sum(params):
     theta = np.stack([np.sin(np.linspace(0, 3, 16)), np.cos(np.linspace(0, 2, 16))])
     np.testing.assert_allclose(input_space.refit(theta, cfg, cfg), theta, atol=1e-12)
     s = jnp.linspace(0.0, 1.0, 1000)
-    want = theta @ np.asarray(input_space._basis(cfg, s)).T
-    got = input_space.refit(theta, cfg, fine) @ np.asarray(input_space._basis(fine, s)).T
+    want = theta @ np.asarray(input_space._parametrization._basis(cfg, s)).T
+    got = input_space.refit(theta, cfg, fine) @ np.asarray(input_space._parametrization._basis(fine, s)).T
     assert np.abs(got - want).max() <= 0.02 * np.ptp(want)
 
 

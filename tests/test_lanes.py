@@ -1,4 +1,4 @@
-"""The batch drivers shared by both planners (dejax._lanes, dejax._lm.run), on small problems with
+"""The batch drivers shared by both planners (dejax._optimise.lanes, dejax._optimise.lm.run), on small problems with
 known answers."""
 
 from typing import NamedTuple

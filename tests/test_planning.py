@@ -154,7 +154,7 @@ def test_band_centreline_is_exact_statics_and_interpolated(params, ws):
     assert float(band.margin) > 0.05  # N: the centre keeps well inside U
     xs = np.linspace(float(band.lo), float(band.hi), 7)
     guess = np.asarray(jax.vmap(lambda x: planning.band_centre(band, x))(jnp.asarray(xs)))[:, 1:]
-    q, res = planning._centre_points(params, jnp.asarray(xs), jnp.asarray(guess))
+    q, res = planning._band._centre_points(params, jnp.asarray(xs), jnp.asarray(guess))
     assert float(res.max()) <= 1.0
     for qq in np.asarray(q):
         F = planning.unactuated_balance(params, jnp.array(qq))

@@ -3,8 +3,8 @@
 Each call takes at most ``lanes`` tasks, padded to a power of two (``bucket``), so that
 a batch whose tasks finish one by one compiles only a few shapes. On the CPU the calls of
 one batch run ``workers()`` at a time, one per core: one vmapped call runs on one core
-(its scans are sequential), and JAX releases the GIL while it runs. Shared by ``refine``
-(band tasks) and ``crossing`` (input-space tasks).
+(its scans are sequential), and JAX releases the GIL while it runs. Shared by
+``planning.refinement`` (band tasks) and ``planning.input_space`` (input-space tasks).
 """
 
 from __future__ import annotations
@@ -19,9 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 MAX_WORKERS = 8
-"""Most concurrent calls ``workers()`` picks by itself (``DEJAX_WORKERS`` may set more). Measured
-on the 2-core CPU only: 64 refinement checks as two 32-lane calls took 647 ms one after the other
-and 469 ms on two threads (one 64-lane call: 788 ms)."""
+"""Most concurrent calls ``workers()`` picks by itself (``DEJAX_WORKERS`` may set more): one vmapped
+call runs on one core, so calls on several threads use several cores (``docs/benchmarks.md``)."""
 
 
 def env_workers() -> int | None:
@@ -71,8 +70,8 @@ def take(tree, idx):
 
     Indexed on the host: ``np.asarray`` of a JAX array is a cached view on the CPU (one copy
     to the host on an accelerator), and a NumPy gather costs microseconds. Indexing the JAX
-    arrays would dispatch one gather per leaf: 20 ms for a task spec's 16 leaves on the
-    2-core CPU, against 0.05 ms, paid by every call of a batch.
+    arrays would dispatch one gather per leaf, paid by every call of a batch
+    (``docs/benchmarks.md``).
     """
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], tree)
 
@@ -82,9 +81,8 @@ def stack(items: list):
 
     A JAX array built from a Python scalar is weakly typed, and ``jit`` compiles a weakly and a
     strongly typed argument apart. So a batch stacked with ``jnp.stack`` and called directly,
-    and the same batch called through ``take``, compiled every refinement function twice: after
-    direct calls of the band step, check and Jacobian, a one-task ``refine_batch`` compiled them
-    again (94 s on the 2-core CPU; 1.5 s with this). NumPy arrays are strongly typed.
+    and the same batch called through ``take``, would compile every refinement function twice.
+    NumPy arrays are strongly typed.
     """
     return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)
 
@@ -92,8 +90,7 @@ def stack(items: list):
 PAD_LANES = 4
 """On the CPU, a worker's last tasks are padded to their bucket only when that adds at most this many
 lanes; otherwise they are split into power-of-two calls (``chunks``). A call has a fixed cost, its
-scans' per-step overhead, of about 4–5 lanes' work: measured on the 2-core CPU, one 0.5 s
-refinement check took 51 ms alone and 9.7 ms a lane in a 32-lane call."""
+scans' per-step overhead, of about 4–5 lanes' work on a CPU (``docs/benchmarks.md``)."""
 
 
 def _call_sizes(share: int, cap: int, pad: int) -> list[int]:

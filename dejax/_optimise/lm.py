@@ -1,4 +1,4 @@
-"""Levenberg–Marquardt's step and damping schedule, shared by ``refine`` and ``crossing``."""
+"""Levenberg–Marquardt's step and damping schedule, shared by ``planning.refinement`` and ``planning.input_space``."""
 
 from __future__ import annotations
 

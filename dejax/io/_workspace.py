@@ -13,7 +13,10 @@ from ..model import Params
 from ..workspace import (
     COUNT_KEYS, DEFAULT_CHUNK_POINTS, ROW_FIELDS, Grid, Workspace, WorkspaceError, check_settings, run,
 )
-from ._files import FileError, check_writable, finalize, now_iso, params_of, params_of_json, partial_path, write_header
+from ._files import (
+    FileError, check_readable, check_writable, finalize, now_iso, open_partial, params_of, params_of_json, partial_path,
+    same_file, write_header,
+)
 
 EQUILIBRIA_FIELDS = ROW_FIELDS
 """Datasets of ``/equilibria``: one row per feasible equilibrium (``dejax.workspace.ROW_FIELDS``)."""
@@ -97,7 +100,7 @@ class H5Sink:
 def stream_workspace(path: str | os.PathLike, params: Params, grid: Grid | None = None, *, levels: int = 0,
                      shard: tuple[int, int] = (0, 1), resume: bool = False,
                      chunk_points: int = DEFAULT_CHUNK_POINTS, quiet: bool = True,
-                     stop_after_chunks: int | None = None) -> dict:
+                     stop_after_chunks: int | None = None, inputs=()) -> dict:
     """Algorithm 1 streamed to an HDF5 file chunk by chunk: bounded memory, resumable.
 
     The file is written as ``PATH.partial`` and renamed when complete, so an interrupted run leaves
@@ -108,26 +111,29 @@ def stream_workspace(path: str | os.PathLike, params: Params, grid: Grid | None 
         params, grid, levels, shard, chunk_points, quiet: as ``dejax.compute_workspace``.
         resume: continue ``PATH.partial`` from its last finished chunk.
         stop_after_chunks: stop after this many chunks, leaving the partial file (tests resumption).
+        inputs: the files the caller read (a parameter file), which ``path`` must not be.
 
     Returns:
         The counts (dict); ``counts['complete']`` is False if stopped early.
 
     Raises:
-        WorkspaceError: bad settings, or a partial file that cannot be resumed.
-        FileError: an output path that cannot be written.
+        WorkspaceError: bad settings (a grid too large for memory included), or a partial file that
+            cannot be resumed.
+        FileError: an output path that cannot be written, that is an input, or whose partial file is
+            locked by a running job.
     """
     grid = Grid() if grid is None else grid
     check_settings(grid, levels, shard, chunk_points)
-    out = check_writable(path)
+    out = check_writable(path, inputs)
     tmp = partial_path(out)
     resume = resume and tmp.exists()
     try:
-        f = h5py.File(tmp, "a" if resume else "w")
-    except OSError:
-        if resume:
+        f = open_partial(out, "a" if resume else "w")
+    except FileError as exc:
+        if resume and "locked" not in str(exc):
             raise WorkspaceError(f"cannot resume: partial file {str(tmp)!r} is unreadable (killed mid-write?); "
                                  "delete it and start again") from None
-        raise FileError(f"cannot create {str(tmp)!r}") from None
+        raise
     try:
         counts = run(params, grid, H5Sink(f, params, resume, str(tmp)), levels=levels, shard=shard,
                      chunk_points=chunk_points, quiet=quiet, stop_after_chunks=stop_after_chunks)
@@ -150,8 +156,9 @@ def save_workspace(path: str | os.PathLike, ws: Workspace) -> None:
     """Write a ``Workspace`` to HDF5, atomically (``dejax.Workspace.save``)."""
     out = check_writable(path)
     tmp = partial_path(out)
+    f = open_partial(out)
     try:
-        with h5py.File(tmp, "w") as f:
+        with f:
             _write_workspace(f, ws)
         finalize(out)
     except BaseException:
@@ -170,15 +177,14 @@ def load_workspace(path: str | os.PathLike, *, params: Params | None = None) -> 
         The ``Workspace`` (a shard file reads as one, with ``complete`` False).
 
     Raises:
-        FileError: missing, unreadable, not a workspace, or other parameters.
+        FileError: missing, not a regular file, unreadable, not a workspace, an interrupted run (a
+            ``progress`` record) or a file without the ``complete`` marker, or other parameters.
     """
-    path = pathlib.Path(path)
-    if not path.exists():
-        raise FileError(f"workspace file {str(path)!r} does not exist")
-    if path.is_dir():
-        raise FileError(f"workspace path {str(path)!r} is a directory, not a workspace file")
+    path = check_readable(path, "workspace file")
     try:
         f = h5py.File(path, "r")
+    except BlockingIOError:
+        raise FileError(f"workspace file {str(path)!r} is locked: a running job is writing it") from None
     except OSError:
         raise FileError(f"workspace file {str(path)!r} is not a readable HDF5 file (corrupt or truncated?)") from None
     with f:
@@ -190,9 +196,9 @@ def load_workspace(path: str | os.PathLike, *, params: Params | None = None) -> 
             raise FileError(f"workspace file {str(path)!r} is incomplete or corrupt ({exc})") from None
         ws_params = params_of(f, f"workspace file {str(path)!r}")
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-    if "progress" in attrs:
-        raise FileError(f"workspace file {str(path)!r} is an interrupted run; finish it with 'dejax workspace "
-                        "--resume' and the same settings")
+    if "progress" in attrs or not attrs.get("complete", False):
+        why = "an interrupted run" if "progress" in attrs else "not marked complete (killed before it finished?)"
+        raise FileError(f"workspace file {str(path)!r} is {why}; finish it with '{resume_command(path, attrs)}'")
     try:
         grid = Grid(**json.loads(attrs.get("grid", "{}")))
         shard = tuple(json.loads(attrs.get("shard", "[0, 1]")))
@@ -208,6 +214,25 @@ def load_workspace(path: str | os.PathLike, *, params: Params | None = None) -> 
                      counts=counts, chunk_lines=int(attrs.get("chunk_lines", 0)))
 
 
+def resume_command(path, attrs) -> str:
+    """The ``dejax workspace ... --resume`` command line that finishes a partial file's run."""
+    name = str(path)[:-len(".partial")] if str(path).endswith(".partial") else str(path)
+    words = ["dejax", "workspace", "--out", name]
+    try:
+        g = json.loads(attrs.get("grid", "{}"))
+        words += ["--grid", str(g["n1"]), str(g["n2"]), str(g["na"]), "--stretch", f"{g['lam_lo']:g}",
+                  f"{g['lam_hi']:g}", "--alpha", f"{g['alpha_lo_deg']:g}", f"{g['alpha_hi_deg']:g}"]
+        if int(attrs.get("refine", 0)):
+            words += ["--levels", str(int(attrs["refine"]))]
+        i, n = json.loads(attrs.get("shard", "[0, 1]"))
+        if n > 1:
+            words += ["--shard", f"{i}/{n}"]
+    except (TypeError, ValueError, KeyError):
+        words += ["..."]
+    return " ".join(words + ["--params", "P.json", "--resume"] if attrs.get("params") != Params().to_json()
+                    else words + ["--resume"])
+
+
 def merge_workspaces(paths, out) -> dict:
     """Merge the shard files of one cluster job into a single workspace file.
 
@@ -219,29 +244,44 @@ def merge_workspaces(paths, out) -> dict:
         The merged counts.
 
     Raises:
-        WorkspaceError: shards that do not partition one grid the same way.
-        FileError: an output path that cannot be written.
+        WorkspaceError: shards that do not partition one grid the same way (other shard counts, an
+            index missing or twice, other parameters, grid, levels or chunking), or an unfinished shard.
+        FileError: an output path that cannot be written or that is one of the shards; a shard
+            that is missing, not a regular file or not a workspace.
     """
+    paths = [str(p) for p in paths]
     if not paths:
         raise WorkspaceError("no shard files given")
-    out = check_writable(out)
+    out = check_writable(out, paths)
+    for k, path in enumerate(paths):
+        check_readable(path, "shard file")
+        for other in paths[:k]:
+            if same_file(path, other):
+                raise WorkspaceError(f"shard file {path!r} is given twice (as {other!r}); give each shard once")
     metas, parts = [], []
     for path in paths:
         try:
             with h5py.File(path, "r") as f:
                 metas.append({k: f.attrs.get(k) for k in ("params", "grid", "refine", "shard", "chunk_lines",
-                                                           "counts")})
+                                                           "counts", "complete", "progress")})
                 parts.append({name: f["equilibria"][name][()] for name in EQUILIBRIA_FIELDS})
         except (OSError, KeyError):
-            raise WorkspaceError(f"shard file {str(path)!r} is missing, unreadable or not a workspace") from None
+            raise WorkspaceError(f"shard file {path!r} is unreadable or not a workspace") from None
     first = metas[0]
     for path, m in zip(paths, metas):
-        if m["counts"] is None:
-            raise WorkspaceError(f"shard file {str(path)!r} is incomplete")
+        if m["progress"] is not None or not m["complete"] or m["counts"] is None:
+            raise WorkspaceError(f"shard file {path!r} is an unfinished run; finish it with "
+                                 f"'{resume_command(path, m)}' before merging")
         for key in ("params", "grid", "refine", "chunk_lines"):
             if m[key] != first[key]:
-                raise WorkspaceError(f"shard file {str(path)!r} differs from {str(paths[0])!r} in {key}")
-    specs = [json.loads(m["shard"]) for m in metas]
+                raise WorkspaceError(f"shard file {path!r} differs from {paths[0]!r} in {key}; merge the shards "
+                                     "of one job")
+    try:
+        specs = [tuple(int(x) for x in json.loads(m["shard"])) for m in metas]
+        if any(len(sp) != 2 for sp in specs):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise WorkspaceError("a shard file has no readable 'shard' attribute [i, n]") from None
     counts_n = sorted({n for _, n in specs})
     if len(counts_n) != 1:
         raise WorkspaceError(f"the shard files come from jobs of different shard counts {counts_n}; merge the "

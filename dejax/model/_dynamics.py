@@ -4,7 +4,7 @@ Everything here is a pure function of ``(params, q, ...)``, written in JAX so
 it can be jitted, vmapped over configurations and differentiated with respect
 to both the state and the parameters (``Params`` is a pytree).
 
-Conventions (design.md §2), all SI units:
+Conventions (``docs/model.md``), all SI units:
 
 * ``q = [qx, qy, α]`` — plate centre position [m] and angle [rad] in the base
   frame; the backbone runs along +y, gravity acts along −y.
@@ -54,9 +54,8 @@ def actuation_jacobian(p: Params, q: Array) -> Array:
 
     In closed form: row i is ``[n_i, n_i · ∂P_i/∂α]`` with ``n_i`` the unit vector from
     ``B_i`` to ``P_i`` and ``∂P_i/∂α = s_i a (−sin α, cos α)`` (tests check it against SymPy
-    and central differences). ``jax.jacfwd`` of ``actuator_lengths`` runs three tangents
-    through every op instead: a 2000-step closed-loop rollout took 8 % longer with it in 32
-    lanes and 13 % alone (2-core CPU, medians of 5, three rounds).
+    and central differences). It is cheaper than ``jax.jacfwd`` of ``actuator_lengths``, which
+    runs three tangents through every op (``docs/benchmarks.md``).
     """
     B, P = attachment_points(p, q)
     d = P - B
@@ -100,7 +99,7 @@ def _quadratic_form(m, x: Array, y: Array) -> Array:
 
 
 def beam_energy(p: Params, q: Array) -> Array:
-    """Backbone strain energy ``V_b`` [J] of the beam constraint model (design.md §2)."""
+    """Backbone strain energy ``V_b`` [J] of the beam constraint model (``docs/model.md``)."""
     ut = -q[0] / p.Lb
     ua = (q[1] - p.Lb) / p.Lb
     bend = 0.5 * _quadratic_form(_K0, ut, q[2])
@@ -223,10 +222,8 @@ def bias_force_at(p: Params, J: Array, q: Array, qd: Array) -> Array:
     """``bias_force`` with ``J(q)``, f64[2, 3], already evaluated (the same arithmetic).
 
     For callers that need J as well: XLA does not merge the repeated evaluations of J inside a
-    vmapped function. Measured on the 2-core CPU, a plan's samples (eq. 6's q̈ of the slave,
-    the input and the reference at the 2001 samples of a 0.5 s plan) took 51 → 30 ms in 32
-    vmapped plans and 2.1 → 1.5 ms alone with J evaluated once (minimums of 15, both ways in
-    one process). Inside a scan it can be the other way (``planning._slave_acceleration``).
+    vmapped function, so evaluating J once speeds up a plan's samples (``docs/benchmarks.md``).
+    Inside a scan it can be the other way (``planning._zero_dynamics._slave_acceleration``).
     """
     return mm(_damping(p, J), qd) + generalized_force(p, q)
 

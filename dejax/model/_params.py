@@ -29,13 +29,13 @@ SIDES = (-1.0, 1.0)
 
 def _default_L1() -> float:
     # Unstretched DEA length chosen so that λ = 1.4 in the straight pose
-    # (design.md §2): L1 = ‖(a − b, Lb)‖ / 1.4 with a = 15 mm, b = 5 mm, Lb = 40 mm.
+    # (docs/model.md): L1 = ‖(a − b, Lb)‖ / 1.4 with a = 15 mm, b = 5 mm, Lb = 40 mm.
     return math.hypot(0.015 - 0.005, 0.040) / 1.4
 
 
 @dataclasses.dataclass(frozen=True)
 class Params:
-    """Every number of the robot model (design.md §2), SI units.
+    """Every number of the robot model (``docs/model.md``), SI units.
 
     The instance is a JAX pytree whose leaves are all fields, so functions of
     ``params`` can be jitted, vmapped and differentiated with respect to any
@@ -65,7 +65,7 @@ class Params:
         W0: rolled film width [m]. Default 100 mm. The cross-section is
             A0 = N W0 z0 = 7e-6 m².
         eps_r: relative permittivity [-]. Default 2.8, so
-            γ = N ε0 εr W0/(2 z0) = 7.0832e-8 N/V².
+            γ = N ε0 εr W0/(2 z0) ≈ 7.0834e-8 N/V².
         v_max: maximum voltage v̂ [V]. Default 3 kV, so û = γ v̂² ≈ 0.6375 N.
 
     Plate:
@@ -185,6 +185,26 @@ def validate_params(p: Params) -> None:
         )
     if p.t_beam >= p.Lb:
         raise ParamsError(f"parameter t_beam={p.t_beam!r} must be smaller than Lb={p.Lb!r}")
+    # Derived quantities must be finite and > 0 too (e.g. u_max = gamma v_max^2 overflows for v_max = 1e308).
+    for derived, names in _DERIVED:
+        try:
+            value = float(getattr(p, derived))
+        except (OverflowError, ZeroDivisionError):
+            value = math.inf
+        if not (math.isfinite(value) and value > 0):
+            given = ", ".join(f"{n}={getattr(p, n)!r}" for n in names)
+            raise ParamsError(f"parameter{'s' if len(names) > 1 else ''} {given} give{'' if len(names) > 1 else 's'} "
+                              f"{derived}={value!r}; it must be finite and > 0 (a value is out of range)")
+
+
+_DERIVED = (
+    ("EI", ("E_beam", "w_beam", "t_beam")),
+    ("beam_d", ("Lb", "t_beam")),
+    ("A0", ("n_layers", "W0", "z0")),
+    ("gamma", ("n_layers", "eps_r", "W0", "z0")),
+    ("u_max", ("v_max",)),  # after gamma: with gamma valid, only v_max is left
+)
+"""Derived quantities ``validate_params`` checks, with the fields they come from."""
 
 
 def load_params(path: str | pathlib.Path) -> Params:

@@ -9,7 +9,7 @@ with ``A = ∂q/∂z``, ``Mz = AᵀMA``, ``Dz = AᵀDA``, ``Gz = AᵀG`` and
 The identity ``Aᵀ Jᵀ u = [u; 0]`` is what decouples the input.
 
 The inverse map z → q is analytic on the set Q: for fixed α the plate
-centre is the upper intersection of two circles (design.md §2). Outside Q the
+centre is the upper intersection of two circles (``docs/model.md``). Outside Q the
 functions return finite placeholder values together with ``valid = False``;
 they never return a silent NaN.
 """

@@ -9,6 +9,7 @@ from typing import NamedTuple, Sequence, Union
 
 import numpy as np
 
+from .. import _limits
 from ..control import Gains
 from ..model import Params
 from ..simulate import Rollout
@@ -60,6 +61,7 @@ class Quintic:
         _finite("alpha_start_deg", self.alpha_start_deg)
         _finite("alpha_end_deg", self.alpha_end_deg)
         _finite("duration_s", self.duration_s, positive=True)
+        _limits.check_quintic(self.alpha_start_deg, self.alpha_end_deg, self.duration_s, PlanningError)  # issue 28
 
     profile = "quintic"
 
@@ -105,6 +107,8 @@ class Sine:
         _finite("frequency_hz", self.frequency_hz, positive=True)
         _finite("duration_s", self.duration_s, positive=True)
         _finite("center", self.center)
+        _limits.check_sine(self.amplitude_deg, self.frequency_hz, self.duration_s, self.center,
+                           PlanningError)  # issue 28
 
     profile = "sine"
 
@@ -276,6 +280,9 @@ def plan(params: Params, workspace: Workspace, task: Task, *, method: str = "gra
                                  or max_iter < 0):
         raise PlanningError(f"max_iter={max_iter!r} must be an integer >= 0")
     _check(params, workspace, [task])
+    _limits.check_max_iter(max_iter, PlanningError)  # issue 28: documented limits (dejax._limits)
+    _limits.check_seed(seed, PlanningError)
+    _limits.check_plan_memory([task.duration_s], PlanningError)
     requested = parametrization
     if parametrization == "auto" and method == "random":
         parametrization = "band"  # the retry has no input-space variant
@@ -328,6 +335,8 @@ def plan_batch(params: Params, workspace: Workspace, tasks: Sequence[Task], *, p
     if parametrization not in ("auto", "band"):
         raise PlanningError(f"plan_batch plans with parametrization 'auto' or 'band', not {parametrization!r}")
     _check(params, workspace, tasks, numbered=True)
+    _limits.check_max_iter(max_iter, PlanningError)  # issue 28: documented limits (dejax._limits)
+    _limits.check_plan_memory([t.duration_s for t in tasks], PlanningError)
     rows = [t.arguments() for t in tasks]
     wsa = (workspace.q, workspace.u, workspace.stable)
     if parametrization == "auto":

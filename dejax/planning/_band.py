@@ -266,11 +266,8 @@ def plan_band(p: Params, band: Band, pins: Pins, station_fn: TimeFn, qy_hump: Ti
     n, dt = _rk4_grid(duration, dt, steps)
     t = _half_step_times(n, dt)
     # All 2n + 1 times at once (``station_fn`` and ``qy_hump`` are elementwise in t), and only the
-    # (qy, α) rows: qx is left to eq. (6). So Clenshaw runs with time as the fastest axis; vmapped
-    # per time, time had been the leading axis and the 9 series the fastest. Measured on the 2-core
-    # CPU (0.5 s plans, 2000 steps, medians of 5): the jet of 32 vmapped plans took 97–101 ms
-    # before and 23 ms after; the whole plan 245–376 → 177–186 ms in 32 lanes and 32–34 → 18–19 ms
-    # alone (two rounds, interleaved); the plans are equal to 2.5e-14 N.
+    # (qy, α) rows: qx is left to eq. (6). So Clenshaw runs with time as the fastest axis (vmapped
+    # per time, time would be the leading axis and the 9 series the fastest; docs/benchmarks.md).
     rows = band._replace(centre=band.centre[1:]), pins._replace(weights=pins.weights[:, 1:])
     centre = pinned_centre_jet(*rows, *derivatives(station_fn, t))  # f64[2, 2n + 1] each
     hump = derivatives(qy_hump, t)

@@ -12,10 +12,8 @@ import numpy as np
 from ..model import Array
 
 CLENSHAW_UNROLL = 8
-"""Recurrence steps per pass of ``chebyshev_eval``. Measured on the 2-core CPU (the band centreline's
-jet, 48 coefficients, at the 4001 times of a 0.5 s plan): 32 vmapped tasks took 5.5 ms a task
-rolled, 1.5 with 8, 1.6 with 64 (one task: 2.3–3.1 ms in all three); the batched refinement
-check compiles 1 s slower (11.0 → 11.8 s)."""
+"""Recurrence steps per pass of ``chebyshev_eval`` (``lax.fori_loop``'s unroll): the rolled loop is
+memory-bound in a batch of vmapped plans (``docs/benchmarks.md``)."""
 
 
 def chebyshev_eval(coeffs: Array, x: Array) -> Array:

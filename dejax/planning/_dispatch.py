@@ -52,7 +52,7 @@ def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
 
     A task whose α range holds the straight pose (``crosses_straight_pose``) is planned in input
     space (``input_task``): there every task-space chart's zero dynamics are unstable for
-    every u in U, and no band or paper plan crosses it inside U (README, "Crossing the middle").
+    every u in U, and no band or paper plan crosses it inside U (``docs/algorithms.md``, "Crossing the middle").
     Any other task is refined in the band parametrization (``refine_task``); if that plan does not
     ``succeeded``, the task is planned in input space as well, and that result is returned if it
     succeeds, else the band one. ``wall_time_s`` then counts both.

@@ -34,8 +34,7 @@ def derivatives(f: TimeFn, t: Array) -> tuple[Array, Array, Array]:
     when f is elementwise in t.
 
     Forward mode, not ``jax.grad``: for a scalar function of time it needs no
-    transposed pass. Measured on the 2-core CPU, 32 vmapped band plans of
-    0.5 s (2000 steps): 5.9 → 5.5 ms a plan, results equal to 1e-14 N.
+    transposed pass.
     """
     t = jnp.asarray(t, float)
     one = jnp.ones_like(t)

@@ -119,7 +119,7 @@ def station(spec: TaskSpec, t: Array) -> Array:
 
 def plan_spec(p: Params, spec: TaskSpec, qy_correction: TimeFn, dt: float | None = None,
               steps: int | None = None) -> Plan:
-    """``plan_band`` for a ``TaskSpec`` with a qy correction (a hump, or ``refine``'s basis)."""
+    """``plan_band`` for a ``TaskSpec`` with a qy correction (a hump, or ``refinement``'s basis)."""
     return plan_band(p, spec.band, spec.pins, lambda t: station(spec, t), qy_correction, spec.qx0,
                      spec.duration, dt, spec.qxd0, steps)
 

@@ -56,9 +56,8 @@ def _slave_acceleration(p: Params, slave: int, q: Array, qd: Array, qdd_planned:
     ``qdd_planned`` holds the planned accelerations (its slave entry is ignored).
     """
     # J is evaluated here and again inside bias_force, as two expressions: inside the zero-dynamics
-    # scan XLA then fuses each into its consumer. Sharing one J made a one-task plan slower on the
-    # 2-core CPU (15–17 → 23 ms, 0.5 s, minimums of 15, two runs each way), since the scan's per-step
-    # kernels set its time.
+    # scan XLA then fuses each into its consumer. Sharing one J makes a one-task plan slower, since
+    # the scan's per-step kernels set its time (docs/benchmarks.md).
     return _slave_acceleration_at(p, slave, model.actuation_jacobian(p, q), model.bias_force(p, q, qd),
                                   qdd_planned)
 
@@ -130,10 +129,8 @@ def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration:
     """
     n, dt = _rk4_grid(duration, dt, steps)
     # The jet depends on t only: it is evaluated once, vmapped over the 2n + 1 times RK4 needs
-    # (the steps and their midpoints), outside the sequential scan, where it was traced five
-    # times per step (four stages and the sampling). Measured on the 2-core CPU: the HLO of
-    # ``refine``'s forward loss fell from 1.72 to 1.44 MB (compile 10 % faster), and 96 such
-    # losses of 0.5 s quintics, one after the other, from 9.7 to 6.3 s.
+    # (the steps and their midpoints), outside the sequential scan, where it would be traced five
+    # times per step (four stages and the sampling); see docs/benchmarks.md.
     return _plan_zero_dynamics_sampled(p, slave, jax.vmap(jet)(_half_step_times(n, dt)), x0, n, dt, xd0)
 
 

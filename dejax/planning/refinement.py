@@ -73,18 +73,16 @@ class RefineConfig(NamedTuple):
         optimizer: name of an optax optimizer taking a learning rate (``adam``).
         learning_rate: its step size (θ is dimensionless).
         adam_iter: steps of that optimizer before Levenberg–Marquardt takes over (default 0:
-            LM from the first step, measured in the module docstring).
+            LM from the first step; ``docs/algorithms.md``).
         max_iter: largest number of steps in all (optimizer steps, then LM trial steps).
         basis: number K of correction basis functions (``config_for`` picks it per task).
         dt: step [s] of the plan and rollout inside the loss.
         margin: target distance δ from the input bounds, as a fraction of û.
         track_tol: closed-loop max task-space error that counts as tracked [m, rad].
         w_plan, w_cl, w_track, w_end, w_reg: loss weights. The closed-loop ones are small: while
-            the plan leaves U the saturated rollout drifts off (errors of 0.1 rad), and with
-            weights 1e2 and 1 its error dominated the loss and stalled the refinement of a 2 Hz
-            sine (measured: loss stuck at 24, 40 steps; with 1 and 1e-3 it reached U in 19, both
-            before the fix of ``correction``'s clip); with them the plan terms lead, and once the
-            plan is inside U the closed loop tracks it (errors ~1e-9 m).
+            the plan leaves U the saturated rollout drifts off (errors of 0.1 rad), and larger
+            weights let its error dominate the loss and stall the refinement; with them the plan
+            terms lead, and once the plan is inside U the closed loop tracks it (errors ~1e-9 m).
     """
 
     optimizer: str = "adam"
@@ -273,16 +271,13 @@ def compiled_jacobian(p: Params, cfg: RefineConfig, steps: int):
 
 
 STEP_LANES = 32
-"""Most tasks per vmapped Adam step. Measured on the 2-core CPU (0.5 s side quintics, 2000 steps,
-medians of 3): 258 ms a task with 1 lane, 77 with 8, 50 with 16, 42 with 32. (In an earlier
-session, with a slower plan, 32- and 100-lane steps had stalled on the XLA CPU backend; with the
-plan's jet outside the RK4 scan they run.)"""
+"""Most tasks per vmapped Adam step (and forward check): the cost per task falls up to 32 lanes on a
+CPU (``docs/benchmarks.md``)."""
 
 
 LM_LANES = 16
 """Most tasks per vmapped Levenberg–Marquardt call (Jacobian and trial check). The forward-mode
-Jacobian gains less from lanes and then loses: 238 ms a task with 1 lane, 94 with 8, 88 with 16,
-130 with 32 (same measurement as ``STEP_LANES``)."""
+Jacobian gains less from lanes than a step and, past 16, loses (``docs/benchmarks.md``)."""
 
 
 def refine_batch(p: Params, specs: TaskSpec, cfg: RefineConfig = RefineConfig(),

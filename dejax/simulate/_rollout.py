@@ -44,7 +44,7 @@ class Rollout(NamedTuple):
             input the controller would apply at the last sample.
         u_law: closed loop only (else None): the control law before saturation at the
             samples, f64[N+1, 2] [N]; ``u`` is its clip to U. It is computed in the rollout's
-            own first RK4 stage, so a loss on it (``refine``) needs no second pass of eq. (3).
+            own first RK4 stage, so a loss on it (``planning.refinement``) needs no second pass of eq. (3).
     """
 
     t: Array

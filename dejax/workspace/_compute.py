@@ -8,9 +8,10 @@ from typing import Protocol
 import jax
 import numpy as np
 
+from .. import _limits
 from .._progress import Progress
 from ..model import Params
-from ._grid import Grid, Lattice
+from ._grid import Grid, Lattice, WorkspaceError
 from ._kernel import COUNT_KEYS, ROW_FIELDS, evaluate_lines
 from ._result import Workspace
 
@@ -19,10 +20,6 @@ DEFAULT_CHUNK_POINTS = 1 << 21
 
 MAX_LEVELS = 12
 """Most adaptive refinement levels ``compute_workspace`` accepts."""
-
-
-class WorkspaceError(ValueError):
-    """Settings that cannot produce a workspace (reported as a user error)."""
 
 
 class Sink(Protocol):
@@ -74,8 +71,24 @@ class MemorySink:
 
 
 def check_settings(grid: Grid, levels: int, shard: tuple[int, int], chunk_points: int) -> None:
-    """Raise ``WorkspaceError`` for settings ``run`` cannot use."""
-    i_shard, n_shard = shard
+    """Raise ``WorkspaceError`` for settings ``run`` cannot use.
+
+    Besides the ranges below, the grid must fit the documented size limits and this machine's memory
+    (``dejax._limits.check_grid_size``: the level-0 lattice and one chunk), checked before anything
+    is allocated.
+    """
+    if not isinstance(grid, Grid):
+        raise WorkspaceError(f"grid must be a dejax.Grid, got {type(grid).__name__}")
+    for name, v in (("levels", levels), ("chunk_points", chunk_points)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise WorkspaceError(f"{name}={v!r} must be an integer")
+    try:
+        i_shard, n_shard = (int(x) if not isinstance(x, bool) and isinstance(x, (int, np.integer)) else None
+                            for x in shard)
+    except (TypeError, ValueError):
+        raise WorkspaceError(f"shard {shard!r} must be a pair of integers (i, n)") from None
+    if i_shard is None or n_shard is None:
+        raise WorkspaceError(f"shard {shard!r} must be a pair of integers (i, n)")
     if not (0 <= i_shard < n_shard):
         raise WorkspaceError(f"shard {i_shard}/{n_shard} is invalid; need 0 <= I < N")
     if n_shard > 1 and levels:
@@ -85,6 +98,9 @@ def check_settings(grid: Grid, levels: int, shard: tuple[int, int], chunk_points
         raise WorkspaceError(f"levels={levels} is out of range; allowed 0..{MAX_LEVELS}")
     if chunk_points < 1:
         raise WorkspaceError(f"chunk_points={chunk_points} must be >= 1")
+    if n_shard > grid.n1 * grid.n2:
+        raise WorkspaceError(f"shard count {n_shard} exceeds the grid's {grid.n1 * grid.n2} (l1, l2) lines")
+    _limits.check_grid_size(grid.n1, grid.n2, grid.na, levels, chunk_points, len(jax.devices()), WorkspaceError)
 
 
 def run(p: Params, grid: Grid, sink: Sink, *, levels: int = 0, shard: tuple[int, int] = (0, 1),
@@ -180,6 +196,9 @@ def compute_workspace(params: Params, grid: Grid | None = None, *, levels: int =
     Raises:
         WorkspaceError: for settings that cannot be used.
     """
+    from .._cache import enable_cache
+
+    enable_cache()
     grid = Grid() if grid is None else grid
     sink = MemorySink()
     counts = run(params, grid, sink, levels=levels, shard=shard, chunk_points=chunk_points, quiet=quiet)

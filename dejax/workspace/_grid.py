@@ -9,6 +9,10 @@ from typing import NamedTuple
 import numpy as np
 
 
+class WorkspaceError(ValueError):
+    """Settings that cannot produce a workspace, or a workspace that cannot be used (a user error)."""
+
+
 @_dc.dataclass(frozen=True)
 class Grid:
     """The (l1, l2, α) search grid of Algorithm 1 (paper eq. 4).
@@ -17,7 +21,13 @@ class Grid:
         lam_lo, lam_hi: range of the DEA stretches ``l_i/L1`` [-] (both DEAs).
             Paper: 1.1 … 1.7.
         alpha_lo_deg, alpha_hi_deg: range of α [degrees]. Paper: −25° … 25°.
-        n1, n2, na: number of grid values of l1, l2 and α (each ≥ 2).
+        n1, n2, na: number of grid values of l1, l2 and α (each 2 … ``dejax._limits.MAX_GRID_COUNT``).
+
+    Every bound must be finite; 1 < ``lam_lo`` < ``lam_hi`` ≤ ``dejax._limits.MAX_STRETCH`` and
+    −90 < ``alpha_lo_deg`` < ``alpha_hi_deg`` < 90.
+
+    Raises:
+        WorkspaceError: a count or bound outside these limits.
     """
 
     n1: int = 200
@@ -29,16 +39,28 @@ class Grid:
     alpha_hi_deg: float = 25.0
 
     def __post_init__(self):
+        from .. import _limits
+
         for name in ("n1", "n2", "na"):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 2:
-                raise ValueError(f"grid count {name}={v!r} must be an integer >= 2")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
+                raise WorkspaceError(f"grid count {name}={v!r} must be an integer >= 2")
+            if v > _limits.MAX_GRID_COUNT:
+                raise WorkspaceError(f"grid count {name}={v!r} is too large; allowed 2 .. {_limits.MAX_GRID_COUNT}")
+        for name in ("lam_lo", "lam_hi", "alpha_lo_deg", "alpha_hi_deg"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise WorkspaceError(f"grid bound {name}={v!r} must be a number")
+            if not np.isfinite(v):
+                raise WorkspaceError(f"grid bound {name}={v!r} must be finite")
         if not (self.lam_lo > 1.0):
-            raise ValueError(f"stretch lower bound {self.lam_lo!r} must be > 1 (a DEA cannot be slack)")
+            raise WorkspaceError(f"stretch lower bound {self.lam_lo!r} must be > 1 (a DEA cannot be slack)")
         if not (self.lam_hi > self.lam_lo):
-            raise ValueError(f"stretch range [{self.lam_lo!r}, {self.lam_hi!r}] is inverted or empty")
+            raise WorkspaceError(f"stretch range [{self.lam_lo!r}, {self.lam_hi!r}] is inverted or empty")
+        if self.lam_hi > _limits.MAX_STRETCH:
+            raise WorkspaceError(f"stretch upper bound {self.lam_hi!r} is too large; allowed up to {_limits.MAX_STRETCH:g}")
         if not (-90.0 < self.alpha_lo_deg < self.alpha_hi_deg < 90.0):
-            raise ValueError(
+            raise WorkspaceError(
                 f"alpha range [{self.alpha_lo_deg!r}, {self.alpha_hi_deg!r}] deg must be increasing inside (-90, 90)")
 
     @property

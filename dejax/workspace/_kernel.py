@@ -83,10 +83,9 @@ def torque_scale(p: Params, q: Array) -> Array:
 
 
 ROOT_ITERATIONS = 16
-"""Fixed Illinois iterations per root. Measured on the default 16 M-point grid:
-10 iterations already give every root a relative residual ≤ 4e-15 (all 505
-feasible, none unconverged); 16 leave margin. A root that still misses
-``RESIDUAL_TOL`` is counted as unconverged, never stored."""
+"""Fixed Illinois iterations per root (every vmapped lane does the same work). On the default
+grid fewer already reach round-off (``docs/benchmarks.md``); 16 leave margin. A root that still
+misses ``RESIDUAL_TOL`` is counted as unconverged, never stored."""
 
 
 def _refine_root(p: Params, l1, l2, a_lo, a_hi, iterations: int):

@@ -9,7 +9,7 @@ from typing import Mapping
 import numpy as np
 
 from ..model import Params
-from ._grid import Grid
+from ._grid import Grid, WorkspaceError
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -80,8 +80,6 @@ def check_workspace(ws: Workspace, params: Params | None = None) -> None:
         ws: the workspace.
         params: when given, the robot the caller plans for: it must be the workspace's.
     """
-    from ._compute import WorkspaceError
-
     if not ws.complete:
         i, n = ws.shard
         raise WorkspaceError(f"the workspace is shard {i}/{n} of a cluster job, not a whole workspace; merge the "

@@ -33,15 +33,14 @@ _COMPILED: dict = {}
 
 
 LANES = 8
-"""Most tasks per vmapped Adam step of the input-space planner (``optimise_batch``). Measured on the
-2-core CPU (2 s cross quintics, 4000 steps, K = 16; ``bench_crossing.py --phase batch``, medians of
-3): 99 ms a task with 1 lane, 53 with 2, 31 with 4, 23 with 8."""
+"""Most tasks per vmapped Adam step of the input-space planner (``optimise_batch``): the cost per task
+falls up to 8 lanes on a CPU (``docs/benchmarks.md``)."""
 
 
 LM_LANES = 4
 """Most tasks per vmapped Levenberg–Marquardt call (Jacobian and trial) of the input-space planner.
-The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and then loses: 214 ms a task
-with 1 lane, 168 with 2, 136 with 4, 208 with 8 (same measurement as ``LANES``)."""
+The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and, past 4, loses
+(``docs/benchmarks.md``)."""
 
 
 def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
@@ -132,9 +131,7 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: InputSpaceConfig = InputSp
     Each task runs as it would alone (its own Adam state, its own Levenberg–Marquardt damping)
     and stops at its own first success, up to rounding: a vmapped call rounds differently from a
     one-task call, and over hundreds of steps of a Jacobian with ``cond(JᵀJ)`` up to 1e10 a
-    path can part from the one-task path. Measured (``bench_crossing.py --phase batch``, four
-    2 s cross quintics): the same two tasks succeed either way; one arrives on the same path
-    (θ equal to 8e-9, 294 steps), the other on a nearby one (227 steps against 230).
+    path can part from the one-task path (``docs/benchmarks.md``, "Batched input-space planning").
 
     Args:
         p: model parameters.
@@ -241,22 +238,10 @@ def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
        Levenberg–Marquardt from the start for ``cfg.max_iter // 2`` steps (150 by default);
     3. ``cfg`` with twice the bumps and twice the steps, from the first guess.
 
-    The landscape is rough, and which change reaches a solution depends on the task. Measured on
-    the default workspace (bench_refine's cross quintics, session 9):
-
-    * −17.9° → 21.8° in 2 s arrives with ``cfg`` (174 steps), but neither with the terminal
-      term (300 steps) nor with 32 bumps (600);
-    * −14.2° → 11.6° in 3 s stalls with ``cfg`` (3.6× off its α tolerance after 300 steps; 500
-      did not help) and with 32 bumps (600), and arrives with the terminal term (170 steps);
-    * −24.7° → 14.2° in 1 s stalls with ``cfg`` (900 steps), with the terminal term (300 and
-      900), with 24 bumps, a settle window of 0.2 T and end ramps of 0.05 T or 0.2 T, and
-      arrives with 32 bumps (394 steps of 600).
-
-    ``w_end`` of 0.03, 1 or 10 solved none of the first two. The continuation came in session 13:
-    with that session's round-off the 3 s move no longer arrived with the terminal term (300
-    steps; final state within tolerance but α overshooting α_end by ≈ 0.8°, while the loss still
-    fell), nor with 32 bumps (600). From the terminal-term try's final iterate, LM arrived in 14
-    steps with 32 bumps (47 s), and in 62 with 16.
+    The landscape is rough, and which change reaches a solution depends on the task: on the
+    benchmark suite's cross quintics each of the three solves a task the others do not, and the
+    continuation finishes a try that ended near its goal with its loss still falling
+    (``docs/algorithms.md``, "Restarts").
     """
     if int(task.kind) != REST_TO_REST or not cfg.restarts:
         return [Attempt(cfg)]

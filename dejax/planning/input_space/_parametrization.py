@@ -86,9 +86,8 @@ def default_config(profile: str, amp: float = 0.0, duration: float = 1.0) -> Inp
     A rest-to-rest move (``"quintic"``) keeps the defaults. A sine of amplitude ``amp`` [rad]
     over ``duration`` [s] gets 300 Adam steps of 400, the tolerance
     ``min(0.25°, 5 % of |amp|)``, and ``max(25, ⌈12 T⌉ + 1)`` bumps: at least 25 (the Fig. 5
-    swing crosses the middle three times; with 16, Adam + LM stalled 3.6° off the sine), and
-    at most ``SINE_BUMP_SPACING_S`` apart (the 22°, 0.25 Hz crossing sine of 3 s stalled 2.0°
-    off with 25 bumps, 0.125 s apart, and met 0.25° with 37).
+    swing crosses the middle three times), and at most ``SINE_BUMP_SPACING_S`` apart (fewer
+    bumps stall off the sine; ``docs/benchmarks.md``).
     """
     if profile == "sine":
         basis = max(25, int(np.ceil(duration / SINE_BUMP_SPACING_S - 1e-9)) + 1)
@@ -264,10 +263,8 @@ def rollout(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps: i
         return simulate.rk4_step(f, x, dt), x
 
     x0 = jnp.concatenate([task.q_start, task.qd_start, jnp.zeros(1)])
-    # Measured on the 2-core CPU (a 2 s crossing, 4000 steps; session 10): an Adam step takes
-    # 104 ms as written, 161 and 194 ms with the scan unrolled 4 and 8 times (compiling 2× and
-    # 3.6× longer), and 284 ms without the checkpoint (the stored residuals cost more than the
-    # recomputation). The forward rollout alone takes 15 ms.
+    # Checkpointed and not unrolled: storing the residuals costs more than recomputing them, and
+    # unrolling slows both the step and its compilation (docs/benchmarks.md).
     xN, xs = jax.lax.scan(jax.checkpoint(step), x0, None, length=steps)
     xs = jnp.concatenate([xs, xN[None]])
     u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
