@@ -6,7 +6,6 @@ import sympy as sp
 import jax
 import jax.numpy as jnp
 
-import dejax
 from dejax import model
 from conftest import random_q
 from reference import sympy_potential
