@@ -124,7 +124,7 @@ def fresh_caches():
     try:
         yield
     finally:
-        refinement._STEP_CACHE.clear()
+        refinement.PROGRAMS.clear()
         jax.clear_caches()
 
 

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -11,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import control
+from .._optimise.programs import Programs
 from ..model import Array, Params
 from ._band import Band, Pins, fit_band, pin_band, plan_band
 from ._common import PlanningError, TimeFn
@@ -166,16 +166,17 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     return spec._replace(qxd0=xd0)
 
 
-@functools.lru_cache(maxsize=None)
-def _closed_loop_jit():
-    from .. import simulate
-
-    return jax.jit(simulate.closed_loop, static_argnames=("dt", "saturation", "sample_hold"))
+PROGRAMS = Programs(maxsize=4)
+"""The tracking check's built program (one jit; XLA keeps one executable per shape and step)."""
 
 
 def _closed_loop(p, gains, q0, qd0, ref, dt):
     """The PFL closed loop, compiled once per (shapes, dt) and reused across tasks."""
-    return _closed_loop_jit()(p, gains, q0, qd0, ref, dt=float(dt))
+    from .. import simulate
+
+    run = PROGRAMS.get("closed_loop", lambda: jax.jit(simulate.closed_loop,
+                                                      static_argnames=("dt", "saturation", "sample_hold")))
+    return run(p, gains, q0, qd0, ref, dt=float(dt))
 
 
 def track(p: Params, pl: Plan, dt: float):

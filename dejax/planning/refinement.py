@@ -52,6 +52,7 @@ import optax
 from .. import control, simulate
 from .._optimise import lanes as _lanes
 from .._optimise import lm as _lm
+from .._optimise.programs import Programs
 from .._progress import Progress
 from ..model import Array, Params
 from ._chebyshev import chebyshev_eval
@@ -244,14 +245,13 @@ def _make_step(p: Params, cfg: RefineConfig, steps: int):
     return opt, jax.jit(jax.vmap(one)), check, jac
 
 
-_STEP_CACHE: dict = {}
+PROGRAMS = Programs(maxsize=16)
+"""The refinement's built programs, per (params, config, step count)."""
 
 
 def _compiled(p: Params, cfg: RefineConfig, steps: int):
     key = (p, cfg._replace(adam_iter=0, max_iter=0), steps)  # the iteration counts do not change the code
-    if key not in _STEP_CACHE:
-        _STEP_CACHE[key] = _make_step(p, cfg, steps)
-    return _STEP_CACHE[key]
+    return PROGRAMS.get(key, lambda: _make_step(p, cfg, steps))
 
 
 def compiled_step(p: Params, cfg: RefineConfig, steps: int):

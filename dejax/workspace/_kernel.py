@@ -15,7 +15,6 @@ unactuated row ``Gzu(l1, l2, α) = ∂V(q(z))/∂α`` over chunks of grid lines
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -23,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import model
+from .._optimise.programs import Programs
 from ..model import Array, Params, collocated
 from ._grid import Lattice
 
@@ -182,9 +182,17 @@ def line_brackets(signs: np.ndarray) -> np.ndarray:
     return (lo != OUTSIDE_Q) & (hi != OUTSIDE_Q) & ((lo * hi < 0) | (lo == 0))
 
 
-@functools.cache
+PROGRAMS = Programs(maxsize=2)
+"""The two jitted kernels of Algorithm 1 (``_compiled``)."""
+
+
 def _compiled(kind: str):
-    """The jitted kernels, built once per process.
+    """The jitted kernel ``kind``, built once per process (``_build``)."""
+    return PROGRAMS.get(kind, lambda: _build(kind))
+
+
+def _build(kind: str):
+    """The jitted kernels.
 
     ``"lines"``: the int8 sign codes of Gzu (``line_signs``) over a batch of grid
     lines, sharded across all devices.

@@ -12,6 +12,7 @@ import optax
 
 from ..._optimise import lanes as _lanes
 from ..._optimise import lm as _lm
+from ..._optimise.programs import Programs
 from ..._progress import Progress
 from ...model import Array, Params
 from ._objective import loss, residuals
@@ -29,7 +30,8 @@ def _steps(duration: float, dt: float) -> int:
     return max(int(round(duration / dt)), 1)
 
 
-_COMPILED: dict = {}
+PROGRAMS = Programs(maxsize=16)
+"""The input-space planner's built programs, per (config, step count)."""
 
 
 LANES = 8
@@ -47,8 +49,7 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
     """Jitted and vmapped over tasks (leading axis: task): ``(θ, opt state, task) ↦ (θ', state', loss,
     aux)`` (an Adam step), ``(θ, task) ↦ (residuals, aux)`` and ``(θ, task) ↦ (∂residuals/∂θ,
     (residuals, aux))``; cached per (config, steps)."""
-    key = (cfg, steps)
-    if key not in _COMPILED:
+    def build():
         opt = optax.adam(cfg.learning_rate)
 
         def step(theta, state, task, pp):
@@ -67,8 +68,9 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
         def batched(f, n):  # vmapped over every argument but the parameters
             return jax.jit(jax.vmap(f, in_axes=(0,) * n + (None,)))
 
-        _COMPILED[key] = (opt, batched(step, 3), batched(res, 2), batched(jax.jacfwd(with_res, has_aux=True), 2))
-    opt, vstep, vres, vjac = _COMPILED[key]  # new names: with_res must keep calling the unbatched res
+        return opt, batched(step, 3), batched(res, 2), batched(jax.jacfwd(with_res, has_aux=True), 2)
+
+    opt, vstep, vres, vjac = PROGRAMS.get((cfg, steps), build)  # new names: with_res must keep calling the unbatched res
     return (opt, lambda theta, state, tasks: vstep(theta, state, tasks, p),
             lambda theta, tasks: vres(theta, tasks, p), lambda theta, tasks: vjac(theta, tasks, p))
 
