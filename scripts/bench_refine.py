@@ -36,7 +36,7 @@ import numpy as np
 import dejax
 from _bench import interleaved_medians
 from dejax import io, planning, workspace
-from dejax.planning import input_space, refinement
+from dejax.planning import refinement
 from dejax._optimise import lanes as _lanes
 
 TRACK_TOL = 1e-4
@@ -78,11 +78,23 @@ def spec_of(p, ws, t):
                               np.radians(b) if prof == "quintic" else b, T, np.radians(c))
 
 
-def run_random(p, spec, T):
+def task_args(t):
+    """A suite row ``(cls, profile, a, b, T, c)`` (degrees, Hz, s) as the planners' task tuple (rad, Hz, s)."""
+    _, prof, a, b, T, c = t
+    return (prof, np.radians(a), np.radians(b) if prof == "quintic" else b, T, np.radians(c))
+
+
+def goal_met(t, pl):
+    """The task's own goal on a plan (``dejax.planning.task_goal``: the requested sine, or arrival at rest)."""
+    return planning.goal(task_args(t), pl.t, pl.q, pl.qd).met
+
+
+def run_random(p, spec, T, t=None):
     steps = int(round(T / dejax.simulate.DEFAULT_DT))
     res = planning.random_retry(p, lambda h: planning.band_attempt(p, spec, h, steps), max_iter=RETRY_MAX_ITER)
     cl, emax, _, u_ok = planning.track(p, res.plan, dejax.simulate.DEFAULT_DT)
-    return bool(res.report.feasible) and emax < TRACK_TOL, res.iterations, res.wall_time_s, res.report
+    ok = bool(res.report.feasible) and emax < TRACK_TOL and (t is None or goal_met(t, res.plan))
+    return ok, res.iterations, res.wall_time_s, res.report
 
 
 def run_paper(p, ws, t):
@@ -97,7 +109,8 @@ def run_paper(p, ws, t):
         return False, 0, float("nan"), str(exc)
     jax.block_until_ready(attempt(planning.NO_HUMP))
     res = planning.random_retry(p, attempt, max_iter=RETRY_MAX_ITER)
-    ok = bool(res.report.feasible) and planning.track(p, res.plan, dejax.simulate.DEFAULT_DT)[1] < TRACK_TOL
+    ok = (bool(res.report.feasible) and planning.track(p, res.plan, dejax.simulate.DEFAULT_DT)[1] < TRACK_TOL
+          and goal_met(t, res.plan))
     return ok, res.iterations, res.wall_time_s, res.report
 
 
@@ -138,10 +151,10 @@ def run_gradient(p, ws, t, cfg):
     """``planning.auto_task`` (``dejax plan``'s default): band refinement, or the input-space planner for a
     task across the straight pose or one the band refinement does not solve."""
     _, prof, a, b, T, c = t
-    r = planning.auto_task(p, ws["q"], ws["u"], ws["stable"], prof, np.radians(a),
-                         np.radians(b) if prof == "quintic" else b, T, np.radians(c), cfg)
-    note = input_space.goal_met(r.path)[1] if r.parametrization == "input" else ""
-    return planning.succeeded(r, TRACK_TOL), int(r.iterations), r.wall_time_s, r.report, r, note
+    task = task_args(t)
+    r = planning.auto_task(p, ws["q"], ws["u"], ws["stable"], *task, cfg)
+    ok, note = planning.verdict(r, task, TRACK_TOL)
+    return ok, int(r.iterations), r.wall_time_s, r.report, r, note
 
 
 def figure(rows, classes, path):
@@ -315,7 +328,7 @@ def shared_phase(p, ws, cfg, out, rounds=3):
         with warm_group(p, specs[group[0]], key[0], c):
             for i in group:
                 for _ in range(rounds):
-                    for m, fn in (("random", lambda: run_random(p, specs[i], tasks[i][4])),
+                    for m, fn in (("random", lambda: run_random(p, specs[i], tasks[i][4], tasks[i])),
                                   ("paper", lambda: run_paper(p, ws, tasks[i])),
                                   ("gradient", lambda: run_gradient(p, ws, tasks[i], c))):
                         if not rows[i][f"{m}_ok"]:
@@ -432,7 +445,7 @@ def main():
         with warm_group(p, specs[group[0]], key[0], c):
             for i in group:
                 t, spec = tasks[i], specs[i]
-                rr = run_random(p, spec, t[4])
+                rr = run_random(p, spec, t[4], t)
                 pp = run_paper(p, ws, t)
                 gg = run_gradient(p, ws, t, c)  # every task of the group has the group's basis
                 rows[i] = {"class": t[0], "task": task_name(t),

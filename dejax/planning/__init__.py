@@ -16,6 +16,17 @@ are ``dejax.plan`` and ``dejax.plan_batch``; this package holds the parts.
 """
 
 from . import input_space, refinement
+from ._api import (
+    METHODS,
+    PLANNERS,
+    PlanResult,
+    Quintic,
+    Sine,
+    Task,
+    plan_batch,
+    task_from_dict,
+)
+from ._api import plan as plan_task
 from ._band import (
     CENTRE_TOL,
     STATIONARITY_TOL,
@@ -43,8 +54,10 @@ from ._dispatch import (
     input_config,
     max_iter_override,
     succeeded,
+    task_goal,
     verdict,
 )
+from ._goals import ARRIVAL_TOL_DEG, REST_TOL, SINE_TOL_DEG, SINE_TOL_FRACTION, Goal, goal, sine_tolerance_deg
 from ._paper_fit import QyFit, fit_qy, path_through_set, qy_of_alpha
 from ._profiles import Hump, derivatives, hump_coefficients, hump_fn, quintic, sinusoid
 from ._retry import (
@@ -82,8 +95,6 @@ from ._zero_dynamics import (
     plan_zero_dynamics,
     plan_zero_dynamics_jet,
 )
-from ._api import METHODS, PLANNERS, PlanResult, Quintic, Sine, Task, plan_batch, task_from_dict
-from ._api import plan as plan_task
 
 __all__ = [
     "PlanningError", "TimeFn", "each_task", "Hump", "derivatives", "hump_coefficients", "hump_fn", "quintic",
@@ -96,5 +107,6 @@ __all__ = [
     "RetryResult", "band_attempt", "jit_attempt", "paper_planner", "random_humps", "random_retry", "run_task",
     "task_planner", "refinement", "input_space", "auto_batch", "auto_task", "crosses_straight_pose",
     "input_config", "max_iter_override", "succeeded", "verdict", "METHODS", "PLANNERS", "PlanResult", "Quintic",
-    "Sine", "Task", "plan_batch", "plan_task", "task_from_dict",
+    "Sine", "Task", "plan_batch", "plan_task", "task_from_dict", "task_goal", "ARRIVAL_TOL_DEG", "REST_TOL",
+    "SINE_TOL_DEG", "SINE_TOL_FRACTION", "Goal", "goal", "sine_tolerance_deg",
 ]

@@ -58,10 +58,10 @@ class Quintic:
     duration_s: float
 
     def __post_init__(self):
+        _limits.check_quintic(self.alpha_start_deg, self.alpha_end_deg, self.duration_s, PlanningError)  # issue 28
         _finite("alpha_start_deg", self.alpha_start_deg)
         _finite("alpha_end_deg", self.alpha_end_deg)
         _finite("duration_s", self.duration_s, positive=True)
-        _limits.check_quintic(self.alpha_start_deg, self.alpha_end_deg, self.duration_s, PlanningError)  # issue 28
 
     profile = "quintic"
 
@@ -103,12 +103,12 @@ class Sine:
     center: float = 0.0
 
     def __post_init__(self):
+        _limits.check_sine(self.amplitude_deg, self.frequency_hz, self.duration_s, self.center,
+                           PlanningError)  # issue 28
         _finite("amplitude_deg", self.amplitude_deg)
         _finite("frequency_hz", self.frequency_hz, positive=True)
         _finite("duration_s", self.duration_s, positive=True)
         _finite("center", self.center)
-        _limits.check_sine(self.amplitude_deg, self.frequency_hz, self.duration_s, self.center,
-                           PlanningError)  # issue 28
 
     profile = "sine"
 
@@ -200,7 +200,9 @@ class PlanResult(NamedTuple):
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the trajectory file (``docs/files.md``), atomically."""
-        from ..io import write_trajectory  # the I/O layer, imported only when asked to write
+        from ..io import (
+            write_trajectory,  # the I/O layer, imported only when asked to write
+        )
 
         t = self.task
         a, b = ((t.alpha_start_deg, t.alpha_end_deg) if isinstance(t, Quintic)
@@ -239,7 +241,7 @@ def _check(params: Params, workspace: Workspace, tasks: Sequence[Task], numbered
 
 
 def _result(task: Task, params: Params, r: TaskResult, method: str, seed: int, requested: str) -> PlanResult:
-    ok, note = verdict(r)
+    ok, note = verdict(r, task.arguments())
     return PlanResult(task, params, ok, bool(r.report.feasible), note, r.parametrization, method, r.plan,
                       r.closed_loop, float(r.tracking_max), int(r.iterations), float(r.wall_time_s), r, seed,
                       requested)
@@ -283,6 +285,7 @@ def plan(params: Params, workspace: Workspace, task: Task, *, method: str = "gra
     _limits.check_max_iter(max_iter, PlanningError)  # issue 28: documented limits (dejax._limits)
     _limits.check_seed(seed, PlanningError)
     _limits.check_plan_memory([task.duration_s], PlanningError)
+    _limits.check_resolved(np.degrees(workspace.q[:, 2]), task.alpha_span_deg(), ALPHA_TOL_DEG, PlanningError)
     requested = parametrization
     if parametrization == "auto" and method == "random":
         parametrization = "band"  # the retry has no input-space variant
@@ -337,6 +340,9 @@ def plan_batch(params: Params, workspace: Workspace, tasks: Sequence[Task], *, p
     _check(params, workspace, tasks, numbered=True)
     _limits.check_max_iter(max_iter, PlanningError)  # issue 28: documented limits (dejax._limits)
     _limits.check_plan_memory([t.duration_s for t in tasks], PlanningError)
+    for i, t in enumerate(tasks):
+        _limits.check_resolved(np.degrees(workspace.q[:, 2]), t.alpha_span_deg(), ALPHA_TOL_DEG, PlanningError,
+                               f"task {i}: ")
     rows = [t.arguments() for t in tasks]
     wsa = (workspace.q, workspace.u, workspace.stable)
     if parametrization == "auto":

@@ -7,33 +7,42 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import Params
+from ._goals import Goal, goal
 from ._tasks import TaskResult
 from .input_space._parametrization import default_config
 from .input_space._tasks import goal_met, input_batch, input_task
 from .refinement import RefineConfig, band_batch, batch_config, refine_task, task_specs
 
 
-def succeeded(r: TaskResult, track_tol: float = RefineConfig().track_tol) -> bool:
+def task_goal(task: tuple, r: TaskResult) -> Goal:
+    """The task's own goal (``_goals.goal``), measured on a result's plan."""
+    return goal(task, r.plan.t, r.plan.q, r.plan.qd)
+
+
+def succeeded(r: TaskResult, task: tuple | None = None, track_tol: float = RefineConfig().track_tol) -> bool:
     """A planned, tracked task's verdict: u in U at every sample, the saturated closed loop within
-    ``track_tol`` [m, rad] of the plan with its input in U, and, for an input-space plan, its goal
-    (``goal_met``: at q_end at rest, or α near the sine)."""
+    ``track_tol`` [m, rad] of the plan with its input in U, for an input-space plan its own arrival
+    (``goal_met``), and, given the request ``task`` (``(profile, a, b, duration, center)``, rad, Hz,
+    s), the task's goal measured against it (``task_goal``)."""
     ok = bool(r.report.feasible) and r.tracking_max < track_tol and bool(r.closed_loop_u_ok)
     if ok and r.parametrization == "input":
-
         ok = goal_met(r.path)[0]
+    if ok and task is not None:
+        ok = task_goal(task, r).met
     return ok
 
 
-def verdict(r: TaskResult, track_tol: float = RefineConfig().track_tol) -> tuple[bool, str]:
-    """``succeeded`` and a one-line note that names the goal and how close the plan came."""
-    ok = succeeded(r, track_tol)
+def verdict(r: TaskResult, task: tuple, track_tol: float = RefineConfig().track_tol) -> tuple[bool, str]:
+    """``succeeded`` for the request ``task``, and a one-line note that names the goal and how close the
+    plan came to it."""
     if bool(r.report.diverged):
         return False, "the zero dynamics diverged (qx blew up); no finite plan"
-    parts = [f"u in U: {bool(r.report.feasible)} (margin {float(r.report.margin):.4f} N)",
+    ok = succeeded(r, task, track_tol)
+    parts = [task_goal(task, r).note, f"u in U: {bool(r.report.feasible)} (margin {float(r.report.margin):.4f} N)",
              f"tracked within {track_tol:g}: {r.tracking_max < track_tol and bool(r.closed_loop_u_ok)} "
              f"(max |dq| {r.tracking_max:.3g})"]
     if r.parametrization == "input":
-        parts.append(goal_met(r.path)[1])
+        parts.append("input space: " + goal_met(r.path)[1])
     return ok, "; ".join(parts)
 
 
@@ -78,7 +87,7 @@ def auto_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     if crosses_straight_pose(profile, a, b, center):
         return in_input_space()
     band = refine_task(p, ws_q, ws_u, ws_stable, *task, cfg, quiet=quiet)
-    return band if succeeded(band, cfg.track_tol) else _fallback(band, in_input_space(), cfg.track_tol)
+    return band if succeeded(band, task, cfg.track_tol) else _fallback(band, in_input_space(), task, cfg.track_tol)
 
 
 def input_config(task: tuple, **overrides):
@@ -89,10 +98,10 @@ def input_config(task: tuple, **overrides):
     return default_config(profile, a if profile == "sine" else 0.0, duration)._replace(**overrides)
 
 
-def _fallback(band: TaskResult, other: TaskResult, track_tol: float) -> TaskResult:
+def _fallback(band: TaskResult, other: TaskResult, task: tuple, track_tol: float) -> TaskResult:
     """After a band result that did not ``succeeded``: the input-space result ``other`` if it succeeds, else
     ``band``, with ``wall_time_s`` counting both."""
-    chosen = other if succeeded(other, track_tol) else band
+    chosen = other if succeeded(other, task, track_tol) else band
     return chosen._replace(wall_time_s=band.wall_time_s + other.wall_time_s)
 
 
@@ -136,11 +145,11 @@ def auto_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     if band_idx:
         for i, r in zip(band_idx, band_batch(p, [specs[i] for i in band_idx], cfg, quiet)):
             results[i] = r
-    need = [i for i, c in enumerate(cross) if c or not succeeded(results[i], cfg.track_tol)]
+    need = [i for i, c in enumerate(cross) if c or not succeeded(results[i], tasks[i], cfg.track_tol)]
     if need:
 
         others = input_batch(p, ws_q, ws_u, ws_stable, [tasks[i] for i in need],
                                       [input_config(tasks[i], **iters) for i in need], quiet=quiet, numbers=need)
         for i, other in zip(need, others):
-            results[i] = other if cross[i] else _fallback(results[i], other, cfg.track_tol)
+            results[i] = other if cross[i] else _fallback(results[i], other, tasks[i], cfg.track_tol)
     return results

@@ -12,7 +12,8 @@ import numpy as np
 from .. import control
 from .._optimise.programs import Programs
 from ..model import Array, Params
-from ._band import Band, Pins, fit_band, pin_band, plan_band
+from ._band import Band, Pins, _x_of, band_centre, fit_band, pin_band, plan_band
+from ._chebyshev import chebyshev_derivative_series, chebyshev_eval
 from ._common import PlanningError, TimeFn
 from ._profiles import Hump, derivatives
 from ._zero_dynamics import Feasibility, Plan
@@ -109,12 +110,42 @@ class TaskSpec(NamedTuple):
     q_end: Array
 
 
+QUINTIC, SINE_IN_QX, SINE_IN_ALPHA = 0, 1, 2
+"""``TaskSpec.kind``: a quintic station; a sine of the station; a station that makes the centreline's
+α follow the sine ``α(t) = x0 + x1 sin(2π f t)`` (x0, x1 in rad)."""
+
+STATION_NEWTON_ITERATIONS = 12
+"""Newton iterations that invert the centreline's α(x) for ``SINE_IN_ALPHA`` (from the centre station)."""
+
+
+def centre_alpha(band: Band, x: Array) -> tuple[Array, Array]:
+    """The centreline's α [rad] and dα/dx [rad/m] at stations x [m] (elementwise)."""
+    s = _x_of(band, x)
+    series = chebyshev_derivative_series(band.centre[2])
+    return chebyshev_eval(series[0], s), chebyshev_eval(series[1], s) * 2.0 / (band.hi - band.lo)
+
+
+def station_of_alpha(band: Band, alpha: Array, x_start: Array) -> Array:
+    """The station x [m] where the centreline's α equals ``alpha`` [rad] (elementwise), by Newton's method
+    from ``x_start`` within the band; α must be monotone in x between them."""
+    def body(_, x):
+        a, da = centre_alpha(band, x)
+        return jnp.clip(x - (a - alpha) / da, band.lo, band.hi)
+
+    return jax.lax.fori_loop(0, STATION_NEWTON_ITERATIONS, body, jnp.broadcast_to(x_start, jnp.shape(alpha)))
+
+
 def station(spec: TaskSpec, t: Array) -> Array:
     """The planned station x(t) [m] of a task."""
     s = jnp.clip(t / spec.duration, 0.0, 1.0)
     quint = spec.x0 + (spec.x1 - spec.x0) * s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
-    sine = spec.x0 + spec.x1 * jnp.sin(2.0 * jnp.pi * spec.freq * t)
-    return jnp.where(spec.kind == 0, quint, sine)
+    wave = jnp.sin(2.0 * jnp.pi * spec.freq * t)
+    sine = spec.x0 + spec.x1 * wave
+    follow = spec.kind == SINE_IN_ALPHA
+    # Other kinds invert a harmless target (the centre station's own α), so no branch makes a NaN.
+    target = jnp.where(follow, spec.x0 + spec.x1 * wave, centre_alpha(spec.band, spec.qx0)[0])
+    along = station_of_alpha(spec.band, target, spec.qx0)
+    return jnp.where(spec.kind == QUINTIC, quint, jnp.where(follow, along, sine))
 
 
 def plan_spec(p: Params, spec: TaskSpec, qy_correction: TimeFn, dt: float | None = None,
@@ -154,7 +185,13 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     if hi - lo < 1e-6:
         raise PlanningError(f"the requested move spans only {(hi - lo) * 1e6:.2f} um of qx; the band "
                             "parametrization walks qx and cannot plan it (use the paper parametrization)")
-    band = fit_band(p, ws_q, ws_u, lo, hi)
+    follow = _alpha_sine_band(p, ws_q, ws_u, a, center, lo, hi) if profile == "sine" else None
+    if follow is not None:  # the centreline's α follows the requested sine, from its exact centre point
+        band, x_c, q_start = follow
+        q_end, pinned = q_start, q_start[None]
+        kind, x0, x1 = SINE_IN_ALPHA, float(center), float(a)
+    else:
+        band = fit_band(p, ws_q, ws_u, lo, hi)
     pins = pin_band(band, pinned, width=min(PIN_WIDTH, (hi - lo) / 4))
     if len(pinned) == 1:  # pad to two pins: the second one far away, with zero weight
         pins = Pins(jnp.concatenate([pins.stations, pins.stations + 1.0]),
@@ -164,6 +201,38 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
                     jnp.asarray(q_end))
     _, xd0, _ = derivatives(lambda t: station(spec, t), jnp.array(0.0))
     return spec._replace(qxd0=xd0)
+
+
+ALPHA_BAND_PADS = "max(span/2, 1 mm), max(span, 2 mm), span/4"
+"""How far ``_alpha_sine_band`` widens the stations of a sine's extreme equilibria, in the order tried."""
+
+
+def _alpha_sine_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, amp: float, center: float, lo: float,
+                     hi: float) -> tuple[Band, float, np.ndarray] | None:
+    """A band whose centreline's α is monotone in x and spans ``center ± |amp|`` [rad], its station at α =
+    center, and that centre point (an exact equilibrium), f64[3]; None if the stations ``lo .. hi``
+    [m], widened on both sides by ``ALPHA_BAND_PADS``, hold no such band (then the sine is planned in
+    qx)."""
+    span = hi - lo
+    for pad in (max(0.5 * span, 1e-3), max(span, 2e-3), 0.25 * span):
+        try:
+            band = fit_band(p, ws_q, ws_u, lo - pad, hi + pad)
+        except PlanningError:
+            continue
+        xs = np.linspace(float(band.lo), float(band.hi), 801)
+        al = np.asarray(_centre_alphas(band, jnp.asarray(xs)))
+        steps = np.diff(al)
+        if not (np.all(steps > 0) or np.all(steps < 0)):
+            continue
+        if not (al.min() < center - abs(amp) and center + abs(amp) < al.max()):
+            continue
+        order = np.argsort(al)
+        x_c = station_of_alpha(band, jnp.asarray(center), jnp.asarray(np.interp(center, al[order], xs[order])))
+        return band, float(x_c), np.asarray(band_centre(band, x_c))
+    return None
+
+
+_centre_alphas = jax.jit(lambda band, xs: centre_alpha(band, xs)[0])
 
 
 PROGRAMS = Programs(maxsize=4)
