@@ -15,6 +15,8 @@ from ._workspace import (
     EQUILIBRIA_FIELDS, H5Sink, append_rows, create_equilibria, load_workspace, merge_workspaces,
     save_workspace, stream_workspace, truncate_rows,
 )
+from ._experiment import DataFileError, read_experiment, write_experiment
+from ._identify import ReportFileError, read_parameter_distribution, read_report, write_fit_params, write_report
 from ._trajectory import read_input_plan, read_trajectory, write_batch, write_trajectory
 
 read_workspace = load_workspace
@@ -23,5 +25,6 @@ __all__ = [
     "FileError", "atomic_h5", "check_writable", "finalize", "json_finite", "now_iso", "params_of",
     "params_of_json", "partial_path", "write_header", "EQUILIBRIA_FIELDS", "H5Sink", "append_rows",
     "create_equilibria", "load_workspace", "merge_workspaces", "save_workspace", "stream_workspace",
-    "truncate_rows", "read_input_plan", "read_trajectory", "write_batch", "write_trajectory", "read_workspace",
+    "truncate_rows", "DataFileError", "read_experiment", "write_experiment", "ReportFileError",
+    "read_parameter_distribution", "read_report", "write_fit_params", "write_report", "read_input_plan", "read_trajectory", "write_batch", "write_trajectory", "read_workspace",
 ]
