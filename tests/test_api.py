@@ -7,6 +7,8 @@ import pytest
 
 import dejax
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def ws(params):

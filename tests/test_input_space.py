@@ -20,6 +20,8 @@ from dejax import planning, simulate, workspace
 from dejax.planning import input_space
 from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
+pytestmark = pytest.mark.slow
+
 DT = simulate.DEFAULT_DT
 THETA_FILE = pathlib.Path(__file__).with_name("fig4_crossing_theta.json")
 

@@ -8,6 +8,8 @@ import jax.numpy as jnp
 from dejax import control, model, planning, simulate, workspace
 from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
+pytestmark = pytest.mark.slow
+
 DT = 1e-4
 
 

@@ -8,6 +8,8 @@ import pytest
 from dejax import planning
 from dejax.planning import refinement
 
+pytestmark = pytest.mark.slow
+
 CFG = refinement.RefineConfig(dt=5e-4, max_iter=80)
 CFG_LM = CFG._replace(adam_iter=2)  # hands over to Levenberg-Marquardt early
 BAD = np.array([25.0, 0.0, -12.0, 0.0, 0.0, 0.0])  # a 0.4 mm qy correction: u leaves U (max ≈ 0.80 N)
