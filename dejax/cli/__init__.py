@@ -32,8 +32,19 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _library_errors() -> tuple:
+    """The library's validation errors (each a ``ValueError``), reported like ``UserError``."""
+    from .. import io, model, planning, workspace
+
+    return (io.FileError, model.ParamsError, workspace.WorkspaceError, planning.PlanningError)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run one ``dejax`` command; returns its exit code (0, 2 for bad input, 130 when interrupted)."""
+    """Run one ``dejax`` command; returns its exit code (0, 2 for bad input, 130 when interrupted).
+
+    Bad input (``UserError`` and the library's validation errors) is printed as one line on stderr,
+    with no traceback; no command leaves a file under the requested output name when it fails.
+    """
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.command is None:
@@ -52,6 +63,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except UserError as exc:
         print(f"dejax: error: {exc}", file=sys.stderr)
+        return 2
+    except _library_errors() as exc:  # a validation error that a command did not wrap: still one line
+        print(f"dejax: error: {exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("dejax: error: out of memory; make the grid, the task or the batch smaller", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dejax: interrupted", file=sys.stderr)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 
 
 class UserError(Exception):
@@ -11,7 +12,15 @@ class UserError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``dejax CMD: error: ...``, exit 2); ``--help`` shows usage."""
+    """argparse with one-line errors (``dejax CMD: error: ...``, exit 2); ``--help`` shows usage.
+
+    A value that starts with ``-`` and a digit, a point, ``inf`` or ``nan`` (``-1/4``, ``-inf``,
+    ``-1e5``) is read as a value, not an option, so that its own check can name it.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")

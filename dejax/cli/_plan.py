@@ -12,13 +12,20 @@ from ._common import UserError, load_params_arg, user_errors
 def _read_tasks(path) -> list:
     """The tasks of a ``--batch`` file (a JSON list of batch entries, ``docs/files.md``)."""
     from .. import planning
+    from ..io._files import check_readable
 
+    with user_errors():
+        check_readable(path, "task file")
     try:
         raw = json.loads(pathlib.Path(path).read_text())
     except OSError as exc:
         raise UserError(f"cannot read task file {str(path)!r}: {exc.strerror}") from None
     except json.JSONDecodeError as exc:
         raise UserError(f"task file {str(path)!r} is not valid JSON: {exc}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"task file {str(path)!r} is not a text (JSON) file") from None
+    except (ValueError, RecursionError) as exc:  # an integer beyond Python's digit limit, deep nesting
+        raise UserError(f"task file {str(path)!r} cannot be read as tasks ({type(exc).__name__})") from None
     if not isinstance(raw, list) or not raw:
         raise UserError(f"task file {str(path)!r} must hold a non-empty JSON list of tasks")
     tasks = []
@@ -40,13 +47,46 @@ def _auto_reason(r) -> str:
     return "" if r.success else " (the input-space planner did not succeed either)"
 
 
+def _outputs(args) -> list:
+    """The files ``dejax plan`` writes: the trajectory, and for one task its figures (checked up front)."""
+    from ..io._files import check_writable, same_file
+
+    inputs = [args.workspace, args.params, args.batch]
+    with user_errors():
+        out = check_writable(args.out, inputs)
+        outs = [out]
+        if args.batch is None:
+            outs += [out.with_suffix(".png"), out.with_name(out.stem + "_loss.png")]
+            for extra in outs[1:]:
+                if same_file(extra, out):
+                    raise UserError(f"--out {str(out)!r} is also the name of its figure; give the trajectory "
+                                    "file another extension (e.g. .h5)")
+                check_writable(extra, inputs)
+    return outs
+
+
+def _load_whole_workspace(path, p):
+    """The ``--workspace`` file as a whole workspace: a shard or an unfinished run is refused."""
+    from .. import io
+
+    with user_errors():
+        ws = io.load_workspace(path, params=p)
+    if not ws.complete:
+        i, n = ws.shard
+        raise UserError(f"workspace file {str(path)!r} is shard {i}/{n} of a cluster job, not a whole workspace; "
+                        f"merge all {n} shards first: dejax workspace-merge SHARD_0.h5 ... SHARD_{n - 1}.h5 --out W.h5")
+    return ws
+
+
 def cmd_plan(args) -> int:
-    from .. import io, planning, plots
+    from .. import planning, plots
+    from .._limits import check_max_iter, check_seed
     from .._summary import SUMMARY_HEADER, summary_row
 
     p = load_params_arg(args.params)
-    if args.max_iter is not None and args.max_iter < 0:
-        raise UserError(f"--max-iter {args.max_iter} must be >= 0")
+    with user_errors():
+        check_max_iter(args.max_iter, planning.PlanningError)
+        check_seed(args.seed, planning.PlanningError)
     if args.batch is not None:
         return _plan_batch(args, p)
     if args.quintic is None and args.sine is None:
@@ -56,18 +96,16 @@ def cmd_plan(args) -> int:
     with user_errors():
         task = (planning.Quintic(*args.quintic, args.duration) if args.quintic is not None
                 else planning.Sine(*args.sine, args.duration, center=args.center))
-        io.check_writable(args.out)
-        ws = io.load_workspace(args.workspace, params=p)
+    out, fig, loss_fig = _outputs(args)
+    ws = _load_whole_workspace(args.workspace, p)
+    with user_errors():
         r = planning.plan_task(p, ws, task, method=args.method, parametrization=args.parametrization,
                           max_iter=args.max_iter, seed=args.seed, quiet=args.quiet)
-        r.save(args.out)
+        r.save(out)
     title = f"{task.label} ({r.planner}, {args.method})"
-    fig = pathlib.Path(args.out).with_suffix(".png")
     plots.plot_trajectory(r.details, p, fig, title=title)
     if r.history is not None:
-        plots.plot_refine_history(r.history, pathlib.Path(args.out).with_name(pathlib.Path(args.out).stem
-                                                                              + "_loss.png"),
-                                  title=f"gradient refinement: {task.label}")
+        plots.plot_refine_history(r.history, loss_fig, title=f"gradient refinement: {task.label}")
     if not args.quiet:
         if args.parametrization == "auto" and args.method == "gradient":
             print(f"planner (auto): {r.planner}{_auto_reason(r)}")
@@ -87,16 +125,16 @@ def _plan_batch(args, p) -> int:
         raise UserError("--batch plans by gradient (--method gradient) with --parametrization auto (the "
                         "default: band refinement, input space across the middle or where it fails) or band")
     tasks = _read_tasks(args.batch)
+    _outputs(args)
+    ws = _load_whole_workspace(args.workspace, p)
     t0 = time.perf_counter()
     with user_errors():
-        io.check_writable(args.out)
-        ws = io.load_workspace(args.workspace, params=p)
         results = planning.plan_batch(p, ws, tasks, parametrization=args.parametrization, max_iter=args.max_iter,
                                       quiet=args.quiet)
     wall = time.perf_counter() - t0
     with user_errors():
         io.write_batch(args.out, p, [r.details for r in results], [t.to_dict() for t in tasks],
-                       [r.success for r in results])
+                       [r.success for r in results], inputs=[args.workspace, args.params, args.batch])
     if not args.quiet:
         print(SUMMARY_HEADER)
         for r in results:

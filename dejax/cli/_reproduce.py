@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
-from ._common import user_errors
+import pathlib
+
+from ._common import UserError, user_errors
 
 
 def cmd_reproduce(args) -> int:
     from .._reproduce import reproduce
 
+    if str(args.out) == "":
+        raise UserError("output directory '' is empty; give a folder name (default ./out)")
+    if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
+        raise UserError(f"output directory {args.out!r} exists and is not a directory; give a folder name")
     with user_errors():
         report = reproduce(args.out, quiet=args.quiet)
     if not args.quiet:

@@ -35,7 +35,7 @@ def cmd_workspace(args) -> int:
     grid = _grid(args)
     with user_errors():
         counts = io.stream_workspace(args.out, p, grid, levels=args.levels, shard=args.shard, resume=args.resume,
-                                     chunk_points=args.chunk_points, quiet=args.quiet)
+                                     chunk_points=args.chunk_points, quiet=args.quiet, inputs=[args.params])
     if not args.quiet:
         print(counts_line(counts))
         print(f"wrote {args.out}")
@@ -58,11 +58,14 @@ def cmd_plot_workspace(args) -> int:
     from .. import io, plots
 
     with user_errors():
-        io.check_writable(args.out)
+        fig = plots.figure_path(args.out)  # an unsupported format is refused before any work
+        io.check_writable(fig, [args.path])
         ws = io.load_workspace(args.path)
-    plots.plot_workspace(ws, args.out, title=f"{pathlib.Path(args.path).name}: {len(ws)} feasible equilibria")
+    what = "feasible equilibria" if ws.complete else f"feasible equilibria (shard {ws.shard[0]}/{ws.shard[1]} only)"
+    with user_errors():
+        written = plots.plot_workspace(ws, fig, title=f"{pathlib.Path(args.path).name}: {len(ws)} {what}")
     if not args.quiet:
-        print(f"wrote {args.out}")
+        print(f"wrote {written}")
     return 0
 
 
@@ -98,6 +101,7 @@ def register(sub) -> None:
     pw = sub.add_parser("plot-workspace", help="draw the paper's Fig. 3 from a workspace file",
                         description="Draw the equilibria of a workspace file (paper Fig. 3 style).")
     pw.add_argument("path", help="workspace HDF5 file")
-    pw.add_argument("--out", required=True, help="figure file (PNG, PDF, SVG ...)")
+    pw.add_argument("--out", required=True, help="figure file (PNG, PDF, SVG ...; no extension: PNG, "
+                                                 "FILE.png)")
     pw.add_argument("--quiet", action="store_true")
     pw.set_defaults(func=cmd_plot_workspace)

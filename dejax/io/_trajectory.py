@@ -85,7 +85,7 @@ def _write_result(f, params: Params, result, method: str) -> None:
 
 
 def write_trajectory(path: str | os.PathLike, params: Params, result, method: str, gains: dict,
-                     extra: dict | None = None, attrs: dict | None = None) -> None:
+                     extra: dict | None = None, attrs: dict | None = None, inputs=()) -> None:
     """Write a planned and tracked trajectory (``docs/files.md``), atomically.
 
     Args:
@@ -96,6 +96,10 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
         gains: controller gains (JSON-able).
         extra: further root attributes, stored as JSON.
         attrs: further root attributes, stored as they are (bool, int, float or str).
+        inputs: files the caller read, which ``path`` must not be (``dejax.io.check_writable``).
+
+    Raises:
+        FileError: an output that cannot be written, is an input, or whose partial file is locked.
     """
     def write(f):
         write_header(f, params)
@@ -106,11 +110,11 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
         for k, v in (attrs or {}).items():
             f.attrs[k] = v
 
-    atomic_h5(path, write)
+    atomic_h5(path, write, inputs)
 
 
 def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: list[dict],
-                successes: list[bool], method: str = "gradient") -> None:
+                successes: list[bool], method: str = "gradient", inputs=()) -> None:
     """Write many tasks' results into one HDF5 file, atomically.
 
     Layout: the usual header; one group ``task_NNN`` per task (the trajectory
@@ -118,7 +122,7 @@ def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: l
     ``summary`` group with one entry per task: ``feasible`` (u in U), ``succeeded``
     (the caller's verdict per task, ``successes``),
     ``parametrization`` (``band`` or ``input``), ``iterations``, ``tracking_max``,
-    ``u_min``, ``u_max``, ``margin``.
+    ``u_min``, ``u_max``, ``margin``. ``inputs``: files the caller read, which ``path`` must not be.
     """
     def write(f):
         write_header(f, params)
@@ -137,7 +141,7 @@ def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: l
         s["margin"] = np.array([float(r.report.margin) for r in results])
         f.attrs["tasks"] = json.dumps(tasks)
 
-    atomic_h5(path, write)
+    atomic_h5(path, write, inputs)
 
 
 def read_trajectory(path: str | os.PathLike) -> dict:
@@ -155,7 +159,7 @@ def read_trajectory(path: str | os.PathLike) -> dict:
 
     path = pathlib.Path(path)
     if not path.is_file():
-        raise FileError(f"trajectory file {str(path)!r} does not exist or is not a file")
+        raise FileError(f"trajectory file {str(path)!r} does not exist or is not a regular file")
     try:
         with h5py.File(path, "r") as f:
             if "planned" not in f or "t" not in f:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import pathlib
 
 import h5py
 import numpy as np
@@ -216,7 +215,7 @@ def load_workspace(path: str | os.PathLike, *, params: Params | None = None) -> 
 
 def resume_command(path, attrs) -> str:
     """The ``dejax workspace ... --resume`` command line that finishes a partial file's run."""
-    name = str(path)[:-len(".partial")] if str(path).endswith(".partial") else str(path)
+    name = str(path).removesuffix(".partial")
     words = ["dejax", "workspace", "--out", name]
     try:
         g = json.loads(attrs.get("grid", "{}"))

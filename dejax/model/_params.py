@@ -192,6 +192,8 @@ def validate_params(p: Params) -> None:
         except (OverflowError, ZeroDivisionError):
             value = math.inf
         if not (math.isfinite(value) and value > 0):
+            # name the fields that differ from the defaults (those the user set), else all
+            names = [n for n in names if getattr(p, n) != _DEFAULTS[n]] or names
             given = ", ".join(f"{n}={getattr(p, n)!r}" for n in names)
             raise ParamsError(f"parameter{'s' if len(names) > 1 else ''} {given} give{'' if len(names) > 1 else 's'} "
                               f"{derived}={value!r}; it must be finite and > 0 (a value is out of range)")
@@ -202,9 +204,12 @@ _DERIVED = (
     ("beam_d", ("Lb", "t_beam")),
     ("A0", ("n_layers", "W0", "z0")),
     ("gamma", ("n_layers", "eps_r", "W0", "z0")),
-    ("u_max", ("v_max",)),  # after gamma: with gamma valid, only v_max is left
+    ("u_max", ("n_layers", "eps_r", "W0", "z0", "v_max")),
 )
 """Derived quantities ``validate_params`` checks, with the fields they come from."""
+
+_DEFAULTS = {f.name: (f.default_factory() if f.default is dataclasses.MISSING else f.default)
+             for f in dataclasses.fields(Params)}
 
 
 def load_params(path: str | pathlib.Path) -> Params:
@@ -217,12 +222,20 @@ def load_params(path: str | pathlib.Path) -> Params:
         ParamsError: unreadable file, unknown key, non-numeric or invalid value.
     """
     path = pathlib.Path(path)
+    if path.exists() and not path.is_file():
+        raise ParamsError(f"parameter file {str(path)!r} is not a regular file (a directory, device or pipe?)")
     try:
         raw: Any = json.loads(path.read_text())
     except OSError as exc:
         raise ParamsError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ParamsError(f"parameter file {str(path)!r} is not a text (JSON) file") from None
     except json.JSONDecodeError as exc:
         raise ParamsError(f"parameter file {str(path)!r} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+    except RecursionError:
+        raise ParamsError(f"parameter file {str(path)!r} is nested too deeply to be a parameter file") from None
+    except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+        raise ParamsError(f"parameter file {str(path)!r} holds an unreadable number ({exc})") from None
     return params_from_dict(raw, source=str(path))
 
 
@@ -236,6 +249,11 @@ def params_from_dict(raw: Any, source: str = "parameters") -> Params:
             raise ParamsError(f"unknown parameter {key!r} in {source}; allowed: {', '.join(sorted(known))}")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParamsError(f"parameter {key}={value!r} in {source} must be a number")
+        try:
+            float(value)
+        except OverflowError:
+            raise ParamsError(f"parameter {key}={str(value)[:12]}... ({len(str(value))} digits) in {source} is "
+                              "out of range; a finite number is required") from None
     return Params(**{k: float(v) for k, v in raw.items()})
 
 

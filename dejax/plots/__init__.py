@@ -6,19 +6,56 @@ calling these never changes the caller's matplotlib backend or opens a window.
 
 from __future__ import annotations
 
+import os
+import pathlib
 
-from matplotlib.figure import Figure
 import numpy as np
+from matplotlib.backend_bases import FigureCanvasBase
+from matplotlib.figure import Figure
 
 STABLE, UNSTABLE = "tab:blue", "tab:red"
 
 
-def _save(fig, path) -> None:
-    fig.savefig(path, dpi=130, bbox_inches="tight")
+def supported_formats() -> list[str]:
+    """The figure file extensions matplotlib can write (``FigureCanvasBase.get_supported_filetypes``)."""
+    return sorted(FigureCanvasBase.get_supported_filetypes())
 
 
-def plot_workspace(ws, path, title: str | None = None) -> None:
-    """The paper's Fig. 3: equilibria in (qx, qy, α), stable and unstable.
+def figure_path(path) -> pathlib.Path:
+    """The file a figure saved to ``path`` lands in: ``path`` itself, or ``path.png`` without an extension.
+
+    Raises:
+        dejax.io.FileError: an extension matplotlib cannot write (the message lists those it can).
+    """
+    from ..io import FileError
+
+    path = pathlib.Path(path)
+    if str(path) == "":
+        raise FileError("figure path '' is empty; give a file name")
+    ext = path.suffix[1:].lower()
+    if not ext:
+        return path.with_name(path.name.rstrip(".") + ".png")
+    if ext not in FigureCanvasBase.get_supported_filetypes():
+        raise FileError(f"figure format {ext!r} of {str(path)!r} is not supported; use one of "
+                        f"{', '.join(supported_formats())}")
+    return path
+
+
+def _save(fig, path) -> pathlib.Path:
+    """Save under ``NAME.partial`` and rename, so no half-written figure is left; returns the file written."""
+    path = figure_path(path)
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        fig.savefig(tmp, format=path.suffix[1:].lower(), dpi=130, bbox_inches="tight")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def plot_workspace(ws, path, title: str | None = None) -> pathlib.Path:
+    """The paper's Fig. 3: equilibria in (qx, qy, α), stable and unstable; returns the file written.
 
     Panels: the 3-D set A; its (α, qy) projection, which Algorithm 2 fits; the
     (qx, α) plane, where the feasible set is one band; and the inputs.
@@ -50,10 +87,10 @@ def plot_workspace(ws, path, title: str | None = None) -> None:
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
-    _save(fig, path)
+    return _save(fig, path)
 
 
-def plot_trajectory(result, params, path, title: str | None = None) -> None:
+def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.Path:
     """Planned against closed-loop q, the inputs with their bounds, and the voltages."""
     pl, cl = result.plan, result.closed_loop
     t = np.asarray(pl.t)
@@ -97,10 +134,10 @@ def plot_trajectory(result, params, path, title: str | None = None) -> None:
     fig.suptitle(title or "", fontsize=10)
     axs[2, 1].set_title(f"feasible={bool(rep.feasible)}  u in [{float(rep.u_min):.3f}, {float(rep.u_max):.3f}] N  "
                         f"iterations={result.iterations}", fontsize=8)
-    _save(fig, path)
+    return _save(fig, path)
 
 
-def plot_refine_history(history: dict, path, title: str | None = None) -> None:
+def plot_refine_history(history: dict, path, title: str | None = None) -> pathlib.Path:
     """Loss and the second recorded term (planned-input violation, or the settle error of an input-space
     plan) against gradient iteration (log scale)."""
     labels = {"violation": "planned-input violation [û²]", "settle": "settle error (scaled)"}
@@ -116,10 +153,13 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> None:
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, path)
+    return _save(fig, path)
 
 
-def plot_plan(result, path, title: str | None = None) -> None:
+def plot_plan(result, path, title: str | None = None) -> pathlib.Path:
     """``plot_trajectory`` of a ``dejax.PlanResult`` (planned and closed-loop q(t), u(t)), saved to ``path``."""
-    plot_trajectory(result.details, result.params, path,
+    return plot_trajectory(result.details, result.params, path,
                     title=title or f"{result.task.label} ({result.planner}, success {result.success})")
+
+
+from ._identify import plot_identification  # noqa: E402  (the identification figure)
