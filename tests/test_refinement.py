@@ -184,6 +184,7 @@ def test_auto_task_picks_the_planner(params, monkeypatch):
     monkeypatch.setattr(dispatch, "input_task",
                         lambda *a, **k: calls.append("input") or fake("input", outcome["input"], 10.0))
     monkeypatch.setattr(dispatch, "goal_met", lambda path: (True, ""))
+    monkeypatch.setattr(dispatch, "task_goal", lambda task, r: planning.Goal(True, 0.0, ""))  # no plan behind
     ws = (None, None, None)
     cases = [(("quintic", -0.3, 0.2), True, False, ["input"], "input", 10.0),
              (("quintic", -0.3, -0.1), True, True, ["band"], "band", 1.0),
@@ -216,6 +217,7 @@ def test_auto_batch_routes_like_auto_task(params, monkeypatch):
     monkeypatch.setattr(dispatch, "input_batch", lambda p, q, u, s, ts, cfgs, **k: inputs.append(
                         ([t[2] for t in ts], k["numbers"])) or [fake("input", input_ok[t[2]], 10.0) for t in ts])
     monkeypatch.setattr(dispatch, "goal_met", lambda path: (True, ""))
+    monkeypatch.setattr(dispatch, "task_goal", lambda task, r: planning.Goal(True, 0.0, ""))  # no plan behind
     rs = planning.auto_batch(params, None, None, None, tasks)
     # one input-space batch; its errors would name the tasks' places in the whole batch
     assert batches == [[-0.1, 0.3, 1.0]] and inputs == [([0.2, 0.3, 1.0], [1, 2, 3])]

@@ -154,7 +154,7 @@ def test_four_host_devices_give_the_identical_file(tmp_path, small_ws):
     # before JAX starts) give the same file as one device, bit for bit.
     path, _, _ = small_ws
     out = tmp_path / "four.h5"
-    code = ("import jax, dejax; from dejax import workspace as w; assert len(jax.devices()) == 4; "
+    code = ("import jax, dejax; from dejax import io, workspace as w; assert len(jax.devices()) == 4; "
             f"io.stream_workspace({str(out)!r}, dejax.Params(), w.Grid(30, 30, 100), quiet=True)")
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     subprocess.run([sys.executable, "-c", code], check=True, env=env)

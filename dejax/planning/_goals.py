@@ -27,8 +27,10 @@ SINE_TOL_FRACTION = 0.05
 ARRIVAL_TOL_DEG = 0.25
 """Largest distance [deg] of a move's start and end α from the requested angles."""
 
-REST_TOL = (1e-4, 1e-4, 1e-3)
-"""At rest: ``|q̇(T)|`` at most this [m/s, m/s, rad/s], elementwise."""
+REST_TOL = (1e-3, 1e-3, 1e-2)
+"""At rest: ``|q̇(T)|`` at most this [m/s, m/s, rad/s], elementwise. After T the input is held at
+the end equilibrium's, and what motion is left of the (stable, damped) zero dynamics, at about
+11 Hz, has an amplitude of at most ``|q̇|/ω``: 15 µm and 0.01°."""
 
 
 class Goal(NamedTuple):
@@ -64,8 +66,9 @@ def goal(task: tuple, t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> Goal:
         A ``Goal``.
     """
     profile, a, b, _, center = task
-    t, alpha, qd = np.asarray(t), np.asarray(q)[:, 2], np.asarray(qd)
-    if not (np.isfinite(alpha).all() and np.isfinite(qd).all()):
+    t, q, qd = np.asarray(t), np.asarray(q), np.asarray(qd)
+    alpha = q[:, 2]
+    if not (np.isfinite(q).all() and np.isfinite(qd).all()):
         return Goal(False, float("inf"), "the plan is not finite")
     if profile == "sine":
         ref = center + a * np.sin(2.0 * np.pi * b * t)
