@@ -18,7 +18,7 @@ Subpackages hold the parts, layered one way: ``model`` → ``workspace`` /
 __version__ = "0.2.0"
 
 from . import _config  # noqa: F401,E402
-from . import control, identify, model, planning, simulate, workspace  # noqa: E402
+from . import control, identify, model, planning, robustness, simulate, workspace  # noqa: E402
 from ._cache import enable_cache  # noqa: E402
 from .identify import Experiment, IdentificationError, IdentificationResult, ParameterDistribution  # noqa: E402
 from .control import Gains, Reference, pfl_input  # noqa: E402
@@ -50,7 +50,7 @@ def reproduce(out_dir="out", *, quiet=True):
 
 
 __all__ = [
-    "Experiment", "IdentificationError", "IdentificationResult", "ParameterDistribution", "identify",
+    "robustness", "Experiment", "IdentificationError", "IdentificationResult", "ParameterDistribution", "identify",
     "Gains", "Grid", "Params", "ParamsError", "PlanResult", "PlanningError", "Quintic", "Reference", "Sine",
     "Workspace", "WorkspaceError", "collocated", "compute_workspace", "control", "enable_cache", "load_params",
     "load_plan", "load_workspace", "model", "pfl_input", "plan", "plan_batch", "planning", "reproduce",

@@ -15,9 +15,9 @@ from ._common import UserError, _Parser
 
 def _command_modules() -> list:
     """Modules that add commands: each has ``register(subparsers)``."""
-    from . import _identify, _plan, _reproduce, _workspace
+    from . import _identify, _plan, _reproduce, _robustness, _workspace
 
-    return [_workspace, _plan, _reproduce, _identify]
+    return [_workspace, _plan, _reproduce, _identify, _robustness]
 
 
 def build_parser() -> argparse.ArgumentParser:

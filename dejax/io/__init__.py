@@ -17,6 +17,9 @@ from ._workspace import (
 )
 from ._experiment import DataFileError, read_experiment, write_experiment
 from ._identify import ReportFileError, read_parameter_distribution, read_report, write_fit_params, write_report
+from ._robustness import (
+    TrajectoryPlan, read_controller, read_plan, read_robustness, write_controller, write_robustness,
+)
 from ._trajectory import read_input_plan, read_trajectory, write_batch, write_trajectory
 
 read_workspace = load_workspace
@@ -26,5 +29,6 @@ __all__ = [
     "params_of_json", "partial_path", "write_header", "EQUILIBRIA_FIELDS", "H5Sink", "append_rows",
     "create_equilibria", "load_workspace", "merge_workspaces", "save_workspace", "stream_workspace",
     "truncate_rows", "DataFileError", "read_experiment", "write_experiment", "ReportFileError",
-    "read_parameter_distribution", "read_report", "write_fit_params", "write_report", "read_input_plan", "read_trajectory", "write_batch", "write_trajectory", "read_workspace",
+    "read_parameter_distribution", "TrajectoryPlan", "read_controller", "read_plan", "read_robustness",
+    "write_controller", "write_robustness", "read_report", "write_fit_params", "write_report", "read_input_plan", "read_trajectory", "write_batch", "write_trajectory", "read_workspace",
 ]

@@ -14,7 +14,6 @@ import pathlib
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 
 from .. import _config  # noqa: F401  (enables float64)
 

@@ -163,3 +163,4 @@ def plot_plan(result, path, title: str | None = None) -> pathlib.Path:
 
 
 from ._identify import plot_identification  # noqa: E402  (the identification figure)
+from ._robustness import plot_robustness  # noqa: E402  (the Monte-Carlo figure)

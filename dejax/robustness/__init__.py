@@ -1,0 +1,68 @@
+"""Robustness of plans on a real robot: Monte Carlo over plant mismatch and measurement noise.
+
+A plan is executed by a digital controller (``simulate._sampled``) on many perturbed plants at
+once (``jax.vmap``); success is judged on the task's goal (``_montecarlo``). ``DEFAULT_SETTING``
+is the documented default; ``tune_feedforward`` re-tunes a plan's feed-forward for the robot it
+will meet.
+"""
+
+from ._montecarlo import (
+    ARRIVAL_TOL,
+    CONTROLLERS,
+    REST_TOL,
+    REST_WINDOW_S,
+    SINE_TOLERANCES,
+    Goal,
+    GoalError,
+    RobustnessResult,
+    batch_rollouts,
+    design_for_task,
+    equilibrium,
+    goal_of_task,
+    judge,
+    make_controller,
+    mismatch_sweep,
+    robustness,
+)
+from ._setting import (
+    DAMPING_FIELDS,
+    DEFAULT_SETTING,
+    STIFFNESS_FIELDS,
+    MismatchError,
+    RobustnessSetting,
+    check_mismatch,
+    fields_of,
+    parse_mismatch,
+    sample_plants,
+)
+from ._tune import TuneResult, tune_feedforward
+
+__all__ = [
+    "ARRIVAL_TOL",
+    "CONTROLLERS",
+    "DAMPING_FIELDS",
+    "DEFAULT_SETTING",
+    "REST_TOL",
+    "REST_WINDOW_S",
+    "SINE_TOLERANCES",
+    "STIFFNESS_FIELDS",
+    "Goal",
+    "GoalError",
+    "MismatchError",
+    "RobustnessResult",
+    "RobustnessSetting",
+    "TuneResult",
+    "batch_rollouts",
+    "check_mismatch",
+    "design_for_task",
+    "equilibrium",
+    "fields_of",
+    "goal_of_task",
+    "judge",
+    "make_controller",
+    "mismatch_sweep",
+    "parse_mismatch",
+    "robustness",
+    "sample_plants",
+    "tune_feedforward",
+]

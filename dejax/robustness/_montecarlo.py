@@ -1,0 +1,326 @@
+"""Monte-Carlo robustness: N perturbed, noisy, sampled closed loops of one plan in one vmapped call.
+
+Success is judged on the true plant state at the control instants, on the task's own goal:
+
+* rest-to-rest (a quintic in α): after the plan's end the controller holds its final state for
+  ``setting.hold_s``. *Arrived*: at the last sample ``|qx − qx*|, |qy − qy*| ≤ 1 mm`` and
+  ``|α − α*| ≤ 1°`` (``q*`` the plan's final configuration). *At rest*: over the last
+  ``REST_WINDOW_S`` of the hold, ``|q̇x|, |q̇y| ≤ 10 mm/s`` and ``|α̇| ≤ 10 °/s`` at every sample.
+* sine: ``|α(t_k) − α*(t_k)| ≤ min(0.25°, 5 % of A)`` at every control sample of the plan, with no
+  initial transient allowed. ``α*`` is the requested sine ``c + A sin 2πf t``, whatever planned it.
+
+For both, the commanded input must lie in U at every sample (the law is clipped to U, so this
+holds by construction; ``saturated_share`` reports the share of samples where the law was clipped)
+and the rollout must stay finite. A rest-to-rest plan starts each plant at rest in its own
+equilibrium under the first feed-forward input (Newton from the plan's first configuration): the
+robot is where the true plant rests, not where the model says it would; a sine starts at the
+plan's initial state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import control, model
+from ..control._tvlqr import GainSchedule, PlanSamples, Tolerances, design_tvlqr
+from ..model import Array, Params
+from ..simulate._sampled import (
+    SampledConfig,
+    SampledTVLQR,
+    sampled_closed_loop,
+    sampled_pfl,
+)
+from ._setting import DEFAULT_SETTING, RobustnessSetting, fields_of, sample_plants
+
+CONTROLLERS = ("tvlqr", "pfl")
+ARRIVAL_TOL = (1e-3, 1e-3, math.radians(1.0))
+REST_TOL = (1e-2, 1e-2, math.radians(10.0))
+REST_WINDOW_S = 0.05
+SINE_TOLERANCES = Tolerances(q=(1e-4, 1e-4, 5e-4), qd=(1e-2, 1e-2, 1e-1))
+"""TVLQR scales for a sine: α held 10 times tighter than at rest (``Tolerances()``), where the
+at-rest test penalises chasing the angle noise; a sine is judged on α at every sample."""
+
+
+class GoalError(ValueError):
+    """A task description the robustness analysis cannot judge."""
+
+
+class Goal(NamedTuple):
+    """The task a plan is judged on.
+
+    Attributes:
+        kind: ``"rest"`` or ``"sine"``.
+        q_end: the rest-to-rest target configuration [m, m, rad], f64[3] (zeros for a sine).
+        amp, freq, center: the sine ``α = center + amp sin(2π freq t)`` [rad, Hz, rad] (0 for rest).
+        duration: the plan's duration [s].
+        alpha_ref: ``(t f64[M], α f64[M])``: judge a sine on this planned α(t) instead of the sine; or None.
+    """
+
+    kind: str
+    q_end: Any
+    amp: float
+    freq: float
+    center: float
+    duration: float
+    alpha_ref: Any = None
+
+    @property
+    def sine_tol(self) -> float:
+        """The sine tolerance ``min(0.25°, 5 % of the amplitude)`` [rad]."""
+        return min(math.radians(0.25), 0.05 * abs(self.amp))
+
+    def to_dict(self) -> dict:
+        d = self._asdict()
+        d["q_end"] = np.asarray(self.q_end).tolist()
+        d["alpha_ref"] = "planned alpha" if self.alpha_ref is not None else "requested sine"
+        return d
+
+    def alpha_at(self, t):
+        """The α the sine is judged on at times ``t`` [s] (numpy) [rad]."""
+        if self.alpha_ref is not None:
+            return np.interp(t, *self.alpha_ref)
+        return self.center + self.amp * np.sin(2 * np.pi * self.freq * t)
+
+
+def goal_of_task(task: dict, plan: PlanSamples, parametrization: str = "input", q_end=None) -> Goal:
+    """The goal of a trajectory file's ``task`` attribute (``dejax plan`` or a batch file's task).
+
+    A sine is judged against the requested sine, whatever planned it (``parametrization``, the
+    file's root attribute, is accepted for the record only). ``q_end`` [m, m, rad] replaces the
+    plan's final configuration as a rest-to-rest target (for a re-tuned plan: the original's).
+
+    Raises:
+        GoalError: neither a quintic nor a sine task.
+    """
+    prof = task.get("profile")
+    T = float(np.asarray(plan.t)[-1])
+    if prof == "quintic":
+        target = np.asarray(plan.q)[-1] if q_end is None else np.asarray(q_end, float)
+        return Goal("rest", target, 0.0, 0.0, 0.0, T)
+    if prof == "sine":
+        amp = task.get("a", task.get("amp_deg"))
+        freq = task.get("b", task.get("freq_hz"))
+        center = task.get("center_deg", 0.0)
+        if amp is None or freq is None:
+            raise GoalError(f"sine task {task!r} has no amplitude and frequency")
+        return Goal("sine", np.zeros(3), math.radians(float(amp)), float(freq), math.radians(float(center)), T, None)
+    raise GoalError(f"task profile {prof!r} is unknown; the robustness analysis judges 'quintic' or 'sine' tasks")
+
+
+class RobustnessResult(NamedTuple):
+    """A Monte-Carlo robustness run.
+
+    Attributes:
+        success_rate: share of successful samples.
+        success: per sample, bool[S].
+        errors: per-sample errors (f64[S] each): ``qx_end``, ``qy_end`` [m], ``alpha_end`` [rad],
+            ``speed_xy``, [m/s], ``speed_alpha`` [rad/s] (rest), or ``alpha_track`` [rad] (sine).
+        saturated_share: per sample, share of control samples where the law was clipped, f64[S].
+        u_in_U: per sample, every commanded input in U, bool[S].
+        t: control instants [s], f64[N]; alpha: the true α at them, f64[S, N].
+        sample_params: the sampled plants, ``{field: f64[S]}``.
+        nominal: the nominal ``Params``; controller: ``"tvlqr"`` or ``"pfl"``; setting; goal (dict).
+        sweep: ``{"scale", "success_rate", ...}`` of ``mismatch_sweep`` or None.
+    """
+
+    success_rate: float
+    success: Any
+    errors: dict
+    saturated_share: Any
+    u_in_U: Any
+    t: Any
+    alpha: Any
+    sample_params: dict
+    nominal: Params
+    controller: str
+    setting: RobustnessSetting
+    goal: dict
+    sweep: dict | None = None
+
+
+def equilibrium(p: Params, q0: Array, u: Array, iters: int = 12) -> Array:
+    """The equilibrium of ``p`` under the constant input ``u`` nearest ``q0`` (Newton): f64[3]."""
+    def res(q):
+        return model.generalized_force(p, q) - model.actuation_jacobian(p, q).T @ u
+
+    def step(q, _):
+        return q - jnp.linalg.solve(jax.jacfwd(res)(q), res(q)), None
+
+    return jax.lax.scan(step, q0, None, length=iters)[0]
+
+
+def _execute(plants, keys, controller, config, estimator, x0, rest):
+    def one(p, key):
+        xs = jnp.where(rest, jnp.concatenate([equilibrium(p, x0[:3], estimator.u_ff[0]), jnp.zeros(3)]), x0)
+        r = sampled_closed_loop(p, controller, xs, config=config, key=key, estimator=estimator,
+                                xhat0=estimator.x_ref[0])
+        return r.q, r.qd, r.u, r.u_law
+
+    return jax.vmap(one)(plants, keys)
+
+
+_execute_jit = jax.jit(_execute, static_argnums=(6,))
+
+
+def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfig, schedule: GainSchedule,
+                   rest: bool):
+    """The sampled closed loops of a batch of plants and noise keys, in one jitted, vmapped call.
+
+    Args:
+        plants: ``Params`` with leaves f64[S]; keys: S ``jax.random`` keys, shape (S, 2) or typed.
+        controller: ``SampledTVLQR`` or ``SampledPFL``; config: the execution.
+        schedule: the gain schedule whose filter estimates the state and whose ``x_ref[0]``,
+            ``u_ff[0]`` give the initial state.
+        rest: start at each plant's equilibrium (rest-to-rest) instead of ``x_ref[0]``.
+
+    Returns:
+        ``(q f64[S, N, 3], q̇ f64[S, N, 3], u f64[S, N-1, 2], u_law f64[S, N-1, 2])``.
+    """
+    return _execute_jit(plants, keys, controller, config, schedule, schedule.x_ref[0], bool(rest))
+
+
+def judge(goal: Goal, t, q, qd, u, u_law, u_max: float, hold_s: float) -> tuple:
+    """Success and errors of a batch of rollouts (module docstring); numpy in, numpy out.
+
+    Returns:
+        ``(success bool[S], errors {name: f64[S]}, saturated_share f64[S], u_in_U bool[S])``.
+    """
+    q, qd, u, u_law, t = (np.asarray(a) for a in (q, qd, u, u_law, t))
+    finite = np.isfinite(q).all(axis=(1, 2)) & np.isfinite(qd).all(axis=(1, 2))
+    u_in = (u >= 0.0).all(axis=(1, 2)) & (u <= u_max * (1 + 1e-12)).all(axis=(1, 2)) & np.isfinite(u).all(axis=(1, 2))
+    sat = ((u_law < 0.0) | (u_law > u_max)).any(axis=2).mean(axis=1)
+    if goal.kind == "rest":
+        err = np.abs(q[:, -1] - np.asarray(goal.q_end)[None])
+        n_win = max(1, round(REST_WINDOW_S / (t[1] - t[0])) + 1)
+        sp = np.abs(qd[:, -n_win:])
+        errors = {"qx_end": err[:, 0], "qy_end": err[:, 1], "alpha_end": err[:, 2],
+                  "speed_xy": sp[:, :, :2].max(axis=(1, 2)), "speed_alpha": sp[:, :, 2].max(axis=1)}
+        arrived = (err <= np.asarray(ARRIVAL_TOL)).all(axis=1)
+        at_rest = (errors["speed_xy"] <= REST_TOL[0]) & (errors["speed_alpha"] <= REST_TOL[2])
+        ok = arrived & at_rest
+    else:
+        inside = t <= goal.duration + 1e-9
+        want = goal.alpha_at(t[inside])
+        track = np.abs(q[:, inside, 2] - want[None]).max(axis=1)
+        errors = {"alpha_track": track}
+        ok = track <= goal.sine_tol
+    errors = {k: np.where(finite, v, np.inf) for k, v in errors.items()}
+    return ok & finite & u_in, errors, sat, u_in
+
+
+def design_for_task(nominal: Params, plan: PlanSamples, task: dict, *, rate_hz: float | None = None,
+                    setting: RobustnessSetting = DEFAULT_SETTING) -> GainSchedule:
+    """The TVLQR gain schedule ``dejax plan --controller tvlqr`` exports for a task.
+
+    A rest-to-rest task gets ``setting.hold_s`` of hold and ``Tolerances()``; a sine no hold and
+    ``SINE_TOLERANCES``. The filter assumes ``setting.noise_std``.
+
+    Args:
+        nominal: the model; plan: the plan; task: its ``task`` attribute.
+        rate_hz: controller rate [Hz] (default ``setting.rate_hz``).
+        setting: the robustness setting the schedule is made for.
+
+    Raises:
+        GoalError: an unknown task profile; ``control.RateError``: a bad rate.
+    """
+    goal = goal_of_task(task, plan)
+    rest = goal.kind == "rest"
+    return design_tvlqr(nominal, plan, rate_hz=setting.rate_hz if rate_hz is None else rate_hz,
+                        hold_s=setting.hold_s if rest else 0.0, tolerances=Tolerances() if rest else SINE_TOLERANCES,
+                        noise_std=setting.noise_std, plant_dt=setting.plant_dt)
+
+
+def make_controller(kind: str, nominal: Params, plan: PlanSamples, setting: RobustnessSetting, hold_s: float,
+                    tolerances: Tolerances | None = None) -> tuple:
+    """The digital controller and the gain schedule (its filter) for a plan.
+
+    Raises:
+        ValueError: an unknown controller; ``control.RateError`` for a bad rate.
+    """
+    if kind not in CONTROLLERS:
+        raise GoalError(f"controller {kind!r} is unknown; allowed: {', '.join(CONTROLLERS)}")
+    sched = design_tvlqr(nominal, plan, rate_hz=setting.rate_hz, hold_s=hold_s, tolerances=tolerances or Tolerances(),
+                         noise_std=setting.noise_std, plant_dt=setting.plant_dt)
+    if kind == "tvlqr":
+        return SampledTVLQR(nominal, sched), sched
+    return sampled_pfl(nominal, plan, rate_hz=setting.rate_hz, gains=control.Gains(), hold_s=hold_s), sched
+
+
+def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int = 256, controller: str = "tvlqr",
+               setting: RobustnessSetting = DEFAULT_SETTING, seed: int = 0, distribution=None,
+               schedule: GainSchedule | None = None, tolerances: Tolerances | None = None,
+               parametrization: str = "input", q_end=None) -> RobustnessResult:
+    """Monte-Carlo robustness of a plan: ``samples`` perturbed, noisy, sampled closed loops.
+
+    Args:
+        nominal: the model the plan and the controller are made for.
+        plan: the plan (``control.PlanSamples``, e.g. ``io._robustness.read_plan(path).plan``).
+        task: the plan's task (``{"profile": "quintic" | "sine", ...}`` as ``dejax plan`` stores it).
+        samples: number of Monte-Carlo samples S ≥ 1.
+        controller: ``"tvlqr"`` (stabilising) or ``"pfl"`` (the paper's eq. 3, sampled).
+        setting: rate, noise and mismatch (default ``DEFAULT_SETTING``).
+        seed: seeds the plant draws and the noise (same seed, same result).
+        distribution: instead of the setting's mismatch, draw plants from this (an object with
+            ``.sample(key, n) -> Params``, e.g. ``identify.ParameterDistribution``).
+        schedule: a TVLQR schedule to use (e.g. read from a file) instead of designing one; it
+            must be at ``setting.rate_hz``.
+        tolerances: the TVLQR design scales when one is designed; by default ``Tolerances()`` for a
+            rest-to-rest task and ``SINE_TOLERANCES`` for a sine.
+        parametrization: the plan's parametrization (``band``, ``paper`` or ``input``; the trajectory
+            file's root attribute), for the record: every sine is judged against the request.
+        q_end: rest-to-rest target configuration, f64[3] (default: the plan's final one).
+
+    Returns:
+        A ``RobustnessResult``.
+
+    Raises:
+        GoalError: unknown controller or task; ``control.RateError``: bad rate;
+        ``MismatchError``: bad setting; ValueError: ``samples < 1``.
+    """
+    if not (isinstance(samples, (int, np.integer)) and samples >= 1):
+        raise GoalError(f"samples = {samples!r} must be an integer >= 1")
+    goal = goal_of_task(task, plan, parametrization, q_end)
+    hold = setting.hold_s if goal.kind == "rest" else 0.0
+    if tolerances is None:
+        tolerances = Tolerances() if goal.kind == "rest" else SINE_TOLERANCES
+    ctrl, sched = make_controller(controller, nominal, plan, setting, hold, tolerances)
+    if schedule is not None:
+        if abs(schedule.rate_hz - setting.rate_hz) > 1e-9 * setting.rate_hz:
+            raise GoalError(f"the stored schedule is for {schedule.rate_hz:g} Hz, not {setting.rate_hz:g} Hz")
+        sched = schedule
+        if controller == "tvlqr":
+            ctrl = SampledTVLQR(nominal, sched)
+    key_p, key_n = jax.random.split(jax.random.PRNGKey(int(seed)))
+    plants = (distribution.sample(key_p, samples) if distribution is not None
+              else sample_plants(nominal, setting, key_p, samples))
+    keys = jax.random.split(key_n, samples)
+    config = SampledConfig(rate_hz=setting.rate_hz, plant_dt=setting.plant_dt, estimator=setting.estimator,
+                           amplifier_tau=setting.amplifier_tau, noise_std=tuple(setting.noise_std))
+    q, qd, u, w = batch_rollouts(plants, keys, ctrl, config, sched, goal.kind == "rest")
+    t = np.asarray(sched.t)
+    ok, errors, sat, u_in = judge(goal, t, q, qd, u, w, float(nominal.u_max), hold)
+    return RobustnessResult(float(ok.mean()), ok, errors, sat, u_in, t, np.asarray(q[:, :, 2]),
+                            {k: np.asarray(v) for k, v in fields_of(plants).items()}, nominal, controller, setting,
+                            goal.to_dict())
+
+
+def mismatch_sweep(nominal: Params, plan: PlanSamples, task: dict, scales, *, samples: int = 64,
+                   controller: str = "tvlqr", setting: RobustnessSetting = DEFAULT_SETTING, seed: int = 0,
+                   fields: tuple = ("E_beam", "C10", "C20", "C30"), parametrization: str = "input") -> dict:
+    """Success rate against the mismatch level of ``fields`` (the rest of ``setting`` unchanged).
+
+    Args:
+        scales: mismatch fractions (e.g. ``[0, 0.02, 0.05, 0.1]`` for 0 to ±10 %).
+
+    Returns:
+        ``{"scale": f64[M], "success_rate": f64[M]}``.
+    """
+    rates = [robustness(nominal, plan, task, samples=samples, controller=controller,
+                        setting=setting.scaled(float(s), fields), seed=seed,
+                        parametrization=parametrization).success_rate for s in scales]
+    return {"scale": np.asarray(scales, float), "success_rate": np.asarray(rates, float)}

@@ -1,0 +1,115 @@
+"""TVLQR (``dejax.control._tvlqr``): ZOH linearisation, Riccati against SciPy, the exported schedule."""
+
+from __future__ import annotations
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+from test_sampled import U0, P, make_plan
+
+from dejax import model
+from dejax.control import _tvlqr as tv
+from dejax.io import _robustness as rio
+from dejax.simulate import _sampled as sm
+
+
+def test_zoh_linearization_matches_finite_differences():
+    plan = make_plan()
+    x = jnp.concatenate([plan.q[500], plan.qd[500]])
+    u = plan.u[500]
+    _, A, B = jax.jit(tv.zoh_linearization, static_argnums=(3, 4))(P, x, u, 1e-3, 10)
+    xu = np.concatenate([np.asarray(x), np.asarray(u)])
+    h = np.array([1e-7, 1e-7, 1e-6, 1e-5, 1e-5, 1e-4, 1e-5, 1e-5])
+    steps = np.concatenate([np.diag(h), -np.diag(h)])
+    vals = np.asarray(jax.jit(jax.vmap(lambda d: tv.period_map(P, xu[:6] + d[:6], xu[6:] + d[6:], 1e-3, 10)))(
+        jnp.asarray(steps)))
+    fd = ((vals[:8] - vals[8:]) / (2 * h[:, None])).T
+    jac = np.concatenate([np.asarray(A), np.asarray(B)], axis=1)
+    scale = np.abs(jac).max(axis=0) + 1e-12
+    assert np.max(np.abs(jac - fd) / scale) < 1e-6
+
+
+def _equilibrium_system():
+    q = make_plan().q[0]
+    x = jnp.concatenate([q, jnp.zeros(3)])
+    _, A, B = jax.jit(tv.zoh_linearization, static_argnums=(3, 4))(P, x, U0, 1e-3, 10)
+    J = model.actuation_jacobian(P, q)
+    Aa = np.zeros((8, 8))
+    Aa[:6, :6], Aa[6:, :3], Aa[6:, 6:] = A, -1e-3 * np.asarray(J), np.eye(2)
+    Ba = np.zeros((8, 2))
+    Ba[:6] = B
+    Q, R = (np.asarray(m) for m in tv.weights(P, tv.Tolerances()))
+    return x, Aa, Ba, Q, R
+
+
+def test_time_invariant_gains_agree_with_scipy_dare():
+    x, Aa, Ba, Q, R = _equilibrium_system()
+    Pd = scipy.linalg.solve_discrete_are(Aa, Ba, Q, R)
+    Kd = np.linalg.solve(R + Ba.T @ Pd @ Ba, Ba.T @ Pd @ Aa)
+    n = 3000
+    A = jnp.broadcast_to(Aa, (n, 8, 8))
+    B = jnp.broadcast_to(Ba, (n, 8, 2))
+    riccati = jax.jit(tv.riccati)
+    K_stat = np.asarray(riccati(A, B, jnp.asarray(Q), jnp.asarray(R), jnp.asarray(Pd)))
+    assert np.max(np.abs(K_stat - Kd[None])) < 1e-6 * np.abs(Kd).max()
+    K = np.asarray(riccati(A, B, jnp.asarray(Q), jnp.asarray(R), jnp.asarray(Q)))
+    assert np.max(np.abs(K[0] - Kd)) < 1e-6 * np.abs(Kd).max()
+    # design_tvlqr on a constant reference builds the same system (its Ki is minus the integral block)
+    m = 40
+    S = tv.design_tvlqr(P, (jnp.arange(m) * 1e-3, jnp.broadcast_to(x, (m, 6)), jnp.broadcast_to(U0, (m, 2))),
+                        rate_hz=1000.0)
+    Km = K[-m:]
+    assert np.max(np.abs(np.asarray(S.K) - Km[:, :, :6])) < 1e-8 * np.abs(Kd).max()
+    assert np.max(np.abs(np.asarray(S.Ki) + Km[:, :, 6:])) < 1e-8 * np.abs(Kd).max()
+
+
+def _numpy_lengths(p, q):
+    """``l_DE(q)`` written out again in NumPy (geometry of the model docstring)."""
+    s = np.array([-1.0, 1.0])
+    bx = s * p.b
+    px = q[0] + s * p.a * np.cos(q[2])
+    py = q[1] + s * p.a * np.sin(q[2])
+    return np.hypot(px - bx, py)
+
+
+def test_exported_schedule_run_by_an_independent_loop(tmp_path):
+    plan = make_plan()
+    S = tv.design_tvlqr(P, plan, rate_hz=1000.0, hold_s=0.05)
+    path = tmp_path / "T.h5"
+    with h5py.File(path, "w") as f:
+        rio.write_controller(f, S)
+    with pytest.raises(Exception, match="already holds"), h5py.File(path, "a") as f:
+        rio.write_controller(f, S)
+    back = rio.read_controller(path)
+    assert back.rate_hz == 1000.0 and np.array_equal(np.asarray(back.K), np.asarray(S.K))
+    lib = jax.jit(lambda: sm.sampled_closed_loop(P, sm.SampledTVLQR(P, back), S.x_ref[0]))()
+    # The lab's loop: NumPy law and filter from the file; the plant is the library's one-period map.
+    with h5py.File(path, "r") as f:
+        g = {k: f["controller"][k][()] for k in rio.SCHEDULE_FIELDS}
+        rate, umax = float(f["controller"].attrs["rate_hz"]), float(f["controller"].attrs["u_max"])
+    step = jax.jit(lambda x, u: tv.period_map(P, x, u, 1.0 / rate, tv.substeps(rate)))
+    x = np.asarray(S.x_ref[0])
+    xpred, s = g["x_ref"][0].copy(), np.zeros(2)
+    qs = [x[:3]]
+    for k in range(len(g["t"]) - 1):
+        xhat = xpred + g["L"][k] @ (x[:3] - xpred[:3])
+        u = np.clip(g["u_ff"][k] + g["K"][k] @ (g["x_ref"][k] - xhat) + g["Ki"][k] @ s, 0.0, umax)
+        s = s + (g["l_ref"][k] - _numpy_lengths(P, xhat[:3])) / rate
+        xpred = g["x_pred"][k] + g["A"][k] @ (xhat - g["x_ref"][k]) + g["B"][k] @ (u - g["u_ff"][k])
+        x = np.asarray(step(jnp.asarray(x), jnp.asarray(u)))
+        qs.append(x[:3])
+    assert np.max(np.abs(np.array(qs) - np.asarray(lib.q))) < 1e-10
+
+
+def test_bad_rates():
+    plan = make_plan()
+    for bad, msg in ((0.0, "must be a finite number > 0"), (-1.0, "must be a finite number > 0"),
+                     (3000.0, "does not divide"), (7.0, "does not divide"), ("x", "is not a number")):
+        with pytest.raises(tv.RateError, match=msg) as exc:
+            tv.design_tvlqr(P, plan, rate_hz=bad)
+        assert "\n" not in str(exc.value)
+    with pytest.raises(tv.RateError, match="not a whole number"):
+        tv.control_grid(np.arange(2506) * 1e-4, 1000.0)
