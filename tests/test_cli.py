@@ -246,3 +246,27 @@ def test_compilation_cache_folder_and_threshold(tmp_path, monkeypatch):
     finally:
         jax.config.update("jax_compilation_cache_dir", session[0])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", session[1])
+
+
+def test_plan_exports_the_tvlqr_gain_schedule(tmp_path, small_workspace):
+    # --controller tvlqr: the trajectory file carries /controller (t, x_ref, u_ff, K, Ki, rate_hz) at the
+    # requested rate; a rate that does not divide the plan's samples, or --rate without tvlqr, is refused.
+    import h5py
+
+    out = tmp_path / "t.h5"
+    base = ("plan", "--workspace", str(small_workspace), "--quintic", "-24.27", "-15", "--duration", "0.5",
+            "--method", "random", "--max-iter", "2", "--quiet")
+    r = run(*base, "--out", str(out), "--controller", "tvlqr", "--rate", "500")
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out, "r") as f:
+        c = f["controller"]
+        n = c["t"].shape[0]
+        assert c.attrs["rate_hz"] == 500.0 and c["x_ref"].shape == (n, 6) and c["u_ff"].shape == (n, 2)
+        assert c["K"].shape == (n, 2, 6) and c["Ki"].shape == (n, 2, 2) and n >= 0.5 * 500
+        assert (c["u_ff"][:] >= 0).all() and (c["u_ff"][:] <= dejax.Params().u_max).all()
+    for extra, message in [(("--controller", "tvlqr", "--rate", "3000"), "3000"),
+                           (("--rate", "1000"), "use it with --controller tvlqr")]:
+        bad = tmp_path / "bad.h5"
+        r = run(*base, "--out", str(bad), *extra)
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert not bad.exists()

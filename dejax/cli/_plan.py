@@ -101,7 +101,9 @@ def cmd_plan(args) -> int:
     with user_errors():
         r = planning.plan_task(p, ws, task, method=args.method, parametrization=args.parametrization,
                           max_iter=args.max_iter, seed=args.seed, quiet=args.quiet)
-        r.save(out)
+    schedule = _gain_schedule(args, p, r)
+    with user_errors():
+        r.save(out, controller=schedule)
     title = f"{task.label} ({r.planner}, {args.method})"
     plots.plot_trajectory(r.details, p, fig, title=title)
     if r.history is not None:
@@ -112,8 +114,26 @@ def cmd_plan(args) -> int:
         print(SUMMARY_HEADER)
         print(summary_row(task.label, r))
         print(f"goal: {r.goal}")
+        if schedule is not None:
+            print(f"controller: TVLQR gain schedule at {schedule.rate_hz:g} Hz, {len(schedule.t)} steps, in /controller")
         print(f"wrote {args.out} and {fig}")
     return 0
+
+
+def _gain_schedule(args, p, r):
+    """``--controller tvlqr``: the TVLQR gain schedule about the plan at ``--rate`` (None for pfl)."""
+    if args.controller != "tvlqr":
+        if args.rate is not None:
+            raise UserError("--rate sets the TVLQR controller's rate; use it with --controller tvlqr")
+        return None
+    from .. import control, robustness
+
+    pl = r.plan
+    try:
+        return robustness.design_for_task(p, control.PlanSamples(pl.t, pl.q, pl.qd, pl.qdd, pl.u), r.task_record(),
+                                          rate_hz=1000.0 if args.rate is None else args.rate)
+    except ValueError as exc:  # control.RateError and the setting's checks: one line, exit 2
+        raise UserError(str(exc)) from None
 
 
 def _plan_batch(args, p) -> int:
@@ -175,6 +195,11 @@ def register(sub) -> None:
                     help="iterations of the planner that runs (default: random retry 50, band refinement 60, "
                          "input space 300, 400 for a sine)")
     pp.add_argument("--seed", type=int, default=0, help="the random retry's seed")
+    pp.add_argument("--controller", choices=["pfl", "tvlqr"], default="pfl",
+                    help="pfl (default): the paper's controller tracks the plan; tvlqr: also export a "
+                         "time-varying LQR gain schedule about the plan in /controller (docs/execution.md)")
+    pp.add_argument("--rate", type=float, default=None, metavar="HZ",
+                    help="the TVLQR controller's rate (default 1000 Hz; must divide the plan's 10 kHz samples)")
     pp.add_argument("--params", help="JSON parameter file; must match the workspace's")
     pp.add_argument("--quiet", action="store_true")
     pp.set_defaults(func=cmd_plan)

@@ -85,7 +85,8 @@ def _write_result(f, params: Params, result, method: str) -> None:
 
 
 def write_trajectory(path: str | os.PathLike, params: Params, result, method: str, gains: dict,
-                     extra: dict | None = None, attrs: dict | None = None, inputs=()) -> None:
+                     extra: dict | None = None, attrs: dict | None = None, inputs=(),
+                     controller=None) -> None:
     """Write a planned and tracked trajectory (``docs/files.md``), atomically.
 
     Args:
@@ -97,6 +98,7 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
         extra: further root attributes, stored as JSON.
         attrs: further root attributes, stored as they are (bool, int, float or str).
         inputs: files the caller read, which ``path`` must not be (``dejax.io.check_writable``).
+        controller: a ``control.GainSchedule`` to export as ``/controller`` (``write_controller``).
 
     Raises:
         FileError: an output that cannot be written, is an input, or whose partial file is locked.
@@ -104,6 +106,10 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
     def write(f):
         write_header(f, params)
         _write_result(f, params, result, method)
+        if controller is not None:
+            from ._robustness import write_controller
+
+            write_controller(f, controller)
         f.attrs["gains"] = json.dumps(gains)
         for k, v in (extra or {}).items():
             f.attrs[k] = json.dumps(v)

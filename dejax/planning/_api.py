@@ -198,21 +198,28 @@ class PlanResult(NamedTuple):
         """The refinement's loss history (``{"loss": …, "violation": …}``), or None."""
         return self.details.history
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write the trajectory file (``docs/files.md``), atomically."""
-        from ..io import (
-            write_trajectory,  # the I/O layer, imported only when asked to write
-        )
-
+    def task_record(self) -> dict:
+        """The task as a trajectory file stores it (its ``task`` attribute; angles in degrees)."""
         t = self.task
         a, b = ((t.alpha_start_deg, t.alpha_end_deg) if isinstance(t, Quintic)
                 else (t.amplitude_deg, t.frequency_hz))
-        center = t.center if isinstance(t, Sine) else 0.0
+        return {"profile": t.profile, "a": a, "b": b, "center_deg": t.center if isinstance(t, Sine) else 0.0,
+                "duration_s": t.duration_s, "seed": self.seed, "parametrization": self.requested}
+
+    def save(self, path: str | os.PathLike, *, controller=None, inputs=()) -> None:
+        """Write the trajectory file (``docs/files.md``), atomically.
+
+        Args:
+            path: the HDF5 file.
+            controller: a ``control.GainSchedule`` to export as ``/controller`` (e.g.
+                ``robustness.design_for_task``), for a lab to run on its own hardware.
+            inputs: files the caller read, which ``path`` must not be.
+        """
+        from ..io import write_trajectory  # the I/O layer, imported only when asked to write
+
         write_trajectory(path, self.params, self.details, self.method, Gains().to_dict(),
-                         extra={"task": {"profile": t.profile, "a": a, "b": b, "center_deg": center,
-                                         "duration_s": t.duration_s, "seed": self.seed,
-                                         "parametrization": self.requested}},
-                         attrs={"success": bool(self.success), "goal": self.goal})
+                         extra={"task": self.task_record()}, attrs={"success": bool(self.success), "goal": self.goal},
+                         inputs=inputs, controller=controller)
 
 
 def _check_reachable(workspace: Workspace, task: Task) -> None:
