@@ -42,11 +42,11 @@ def load_plan(path):
     return read_trajectory(path)
 
 
-def reproduce(out_dir="out", *, quiet=True):
+def reproduce(out_dir="out", *, quiet=True, robustness_samples=64):
     """The paper's results on the built-in robot; see ``dejax._reproduce.reproduce``."""
     from ._reproduce import reproduce as _reproduce
 
-    return _reproduce(out_dir, quiet=quiet)
+    return _reproduce(out_dir, quiet=quiet, robustness_samples=robustness_samples)
 
 
 __all__ = [

@@ -49,7 +49,32 @@ class ReproduceReport(NamedTuple):
     text: str
 
 
-def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True) -> ReproduceReport:
+ROBUSTNESS_SAMPLES = 64
+"""Monte-Carlo samples per case and controller in ``reproduce``'s robustness table (0: none)."""
+
+
+def _robustness_table(p: Params, results: list, samples: int, quiet: bool) -> list[str]:
+    """Success rates at the default robustness setting, PFL against TVLQR, for the plan of each case a
+    lab would run (input space across the middle, band on one side)."""
+    from . import control, robustness
+
+    lines = [f"Executed as a lab would (robustness.DEFAULT_SETTING: a 1 kHz digital controller, measurement "
+             f"noise, +-2 % stiffness, +-5 % mass and inertia, damping x0.5..2; {samples} Monte-Carlo samples):",
+             f"  {'case':44s} {'plan':>6s} {'PFL':>7s} {'TVLQR':>7s}"]
+    for label, par, r in results:
+        crossing = label.startswith("Fig.")
+        if par != ("input" if crossing else "band"):
+            continue
+        pl = r.plan
+        plan = control.PlanSamples(pl.t, pl.q, pl.qd, pl.qdd, pl.u)
+        rates = [robustness.robustness(p, plan, r.task_record(), samples=samples, controller=c,
+                                       parametrization=r.planner).success_rate for c in ("pfl", "tvlqr")]
+        lines.append(f"  {label:44s} {par:>6s} {rates[0]:>7.1%} {rates[1]:>7.1%}")
+    return lines
+
+
+def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True,
+              robustness_samples: int = ROBUSTNESS_SAMPLES) -> ReproduceReport:
     """The paper's results on the built-in robot: workspace, Fig. 3, and the Fig. 4, Fig. 5 and one-side cases.
 
     Algorithm 1 runs on the 200 × 200 × 400 grid; each case is planned by the paper's random
@@ -60,6 +85,10 @@ def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True) -> Repr
     Args:
         out_dir: output folder (created if missing).
         quiet: no progress bars on stderr.
+        robustness_samples: Monte-Carlo samples of the default robustness setting
+            (``robustness.DEFAULT_SETTING``: 1 kHz, noise, mismatch) per case, for PFL and for the
+            TVLQR controller, on the plan each case would run (input space for Figs. 4 and 5, band
+            for the one-side cases); 0 skips the table.
 
     Returns:
         A ``ReproduceReport``; its ``text`` is the summary ``dejax reproduce`` prints.
@@ -115,5 +144,7 @@ def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True) -> Repr
     for label, par, r in results:
         if par == "input":
             lines.append(f"  {label}: {input_space_note(r)}.")
+    if robustness_samples:
+        lines += _robustness_table(p, results, robustness_samples, quiet)
     lines.append(f"wrote the trajectories and figures to {out}")
     return ReproduceReport(out, counts, elapsed, results, "\n".join(lines))

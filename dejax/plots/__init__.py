@@ -162,5 +162,5 @@ def plot_plan(result, path, title: str | None = None) -> pathlib.Path:
                     title=title or f"{result.task.label} ({result.planner}, success {result.success})")
 
 
-from ._identify import plot_identification  # noqa: E402  (the identification figure)
-from ._robustness import plot_robustness  # noqa: E402  (the Monte-Carlo figure)
+from ._identify import plot_identification  # noqa: E402,F401  (the identification figure)
+from ._robustness import plot_robustness  # noqa: E402,F401  (the Monte-Carlo figure)
