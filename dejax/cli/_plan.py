@@ -104,7 +104,7 @@ def cmd_plan(args) -> int:
     schedule = _gain_schedule(args, p, r)
     with user_errors():
         r.save(out, controller=schedule)
-    title = f"{task.label} ({r.planner}, {args.method})"
+    title = f"{task.label} ({r.planner}, {args.method}): success {r.success}"
     plots.plot_trajectory(r.details, p, fig, title=title)
     if r.history is not None:
         plots.plot_refine_history(r.history, loss_fig, title=f"gradient refinement: {task.label}")
@@ -154,14 +154,17 @@ def _plan_batch(args, p) -> int:
     wall = time.perf_counter() - t0
     with user_errors():
         io.write_batch(args.out, p, [r.details for r in results], [t.to_dict() for t in tasks],
-                       [r.success for r in results], inputs=[args.workspace, args.params, args.batch])
+                       [r.success for r in results], goals=[r.goal for r in results], inputs=[args.workspace, args.params, args.batch])
     if not args.quiet:
         print(SUMMARY_HEADER)
         for r in results:
             print(summary_row(f"{r.task.label} ({r.planner})", r))
+            if not r.success:
+                print(f"    goal: {r.goal}")
         ok = sum(r.success for r in results)
         n_in = sum(r.planner == "input" for r in results)
-        print(f"{ok}/{len(results)} succeeded ({n_in} planned in input space); planned in {wall:.1f} s; "
+        print(f"{ok}/{len(results)} succeeded ({n_in} of the results kept are input-space plans); planned in "
+              f"{wall:.1f} s; "
               f"wrote {args.out}")
     return 0
 
@@ -193,7 +196,8 @@ def register(sub) -> None:
                          "input: the DEA inputs planned inside U (--method gradient only)")
     pp.add_argument("--max-iter", type=int, default=None,
                     help="iterations of the planner that runs (default: random retry 50, band refinement 60, "
-                         "input space 300, 400 for a sine)")
+                         "input space 300, 400 for a sine); an input-space move that fails is restarted twice, "
+                         "with N/2 and 2N more steps")
     pp.add_argument("--seed", type=int, default=0, help="the random retry's seed")
     pp.add_argument("--controller", choices=["pfl", "tvlqr"], default="pfl",
                     help="pfl (default): the paper's controller tracks the plan; tvlqr: also export a "

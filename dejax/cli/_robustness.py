@@ -15,7 +15,7 @@ def register(subparsers) -> None:
         description="Run N perturbed, noisy, sampled closed loops of a trajectory file's plan in one vmapped "
                     "call and judge each on the task's goal (arrival within 1 mm and 1 deg at rest, or alpha "
                     "within the sine tolerance, u in U). Defaults: the documented default setting (1 kHz, "
-                    "noise 10 um / 0.05 deg, +-2 %% stiffness, +-5 %% mass and inertia, damping x[0.5, 2]).")
+                    "noise 10 um / 0.05 deg, +-2 % stiffness, +-5 % mass and inertia, damping x[0.5, 2]).")
     r.add_argument("trajectory", help="trajectory file (dejax plan)")
     r.add_argument("--samples", type=int, default=256, help="Monte-Carlo samples N (default 256)")
     r.add_argument("--rate", type=float, default=None, help="controller rate [Hz] (default 1000)")

@@ -120,7 +120,7 @@ def write_trajectory(path: str | os.PathLike, params: Params, result, method: st
 
 
 def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: list[dict],
-                successes: list[bool], method: str = "gradient", inputs=()) -> None:
+                successes: list[bool], method: str = "gradient", inputs=(), goals: list[str] | None = None) -> None:
     """Write many tasks' results into one HDF5 file, atomically.
 
     Layout: the usual header; one group ``task_NNN`` per task (the trajectory
@@ -136,6 +136,9 @@ def write_batch(path: str | os.PathLike, params: Params, results: list, tasks: l
             g = f.create_group(f"task_{k:03d}")
             _write_result(g, params, res, method)
             g.attrs["task"] = json.dumps(task)
+            g.attrs["success"] = bool(successes[k])
+            if goals is not None:
+                g.attrs["goal"] = goals[k]
         s = f.create_group("summary")
         s["feasible"] = np.array([bool(r.report.feasible) for r in results])
         s["succeeded"] = np.array([bool(x) for x in successes])

@@ -42,7 +42,9 @@ def nearest_equilibrium(ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float,
             return ws_q[k]
     lo, hi = np.degrees(ws_q[:, 2].min()), np.degrees(ws_q[:, 2].max())
     raise PlanningError(f"no equilibrium within {tol_deg} deg of alpha={np.degrees(alpha):.3f} deg in the "
-                        f"workspace (its equilibria span {lo:.2f} .. {hi:.2f} deg)")
+                        f"workspace (its equilibria span {lo:.2f} .. {hi:.2f} deg, the nearest is "
+                        f"{np.degrees(gap.min()):.3f} deg away); compute the workspace on a finer grid or with "
+                        "refinement levels ('dejax workspace --levels 2', levels=2)")
 
 
 PARAMETRIZATIONS = ("band", "paper")
