@@ -121,8 +121,8 @@ def warm_group(p, spec, duration, c):
 
     Compiled: the retry's attempt and all three refinement phases (forward check, Adam step, LM
     Jacobian, from a correction far from feasible), so every timed run is warm. Dropped after
-    each group: all of it at once exhausted the process's memory maps (LLVM "Cannot allocate
-    memory") on this 2-core box.
+    each group, so that the compiled code of a whole suite never has to fit in the process's
+    memory maps at once.
     """
     with fresh_caches():
         run_random(p, spec, duration)

@@ -1,4 +1,4 @@
-"""Benchmark and evidence for sampled execution (issue 24).
+"""Benchmark and evidence for sampled execution (docs/execution.md).
 
     python scripts/bench_robustness.py bench T.h5 [--samples 256] [--loop 32]
     python scripts/bench_robustness.py pfl T.h5 [--workspace W.h5]

@@ -1,4 +1,4 @@
-"""Research: can α be monotone on a feasible crossing? (issue 4's open question)
+"""Research: can α be monotone on a feasible crossing? (docs/algorithms.md)
 
 Plans the Fig. 4 crossing (0 V pose at −24.27° to the one at +24.27°, 2 s) in
 input space (``dejax.crossing``), first without any monotonicity term, then

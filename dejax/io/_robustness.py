@@ -1,4 +1,4 @@
-"""HDF5 for issue 24: a trajectory file's plan, its ``/controller`` gain schedule, and R.h5.
+"""HDF5 for robust execution: a trajectory file's plan, its ``/controller`` gain schedule, and R.h5.
 
 ``/controller`` (beside a trajectory file's ``planned`` group), N control instants:
 
