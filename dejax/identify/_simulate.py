@@ -121,9 +121,7 @@ def simulate_record(p: Params, q0, qd0, voltage, grid: SubstepGrid) -> np.ndarra
                                n_max=grid.n_max, uniform=grid.uniform))
 
 
-def static_residual(p: Params, q: Array, u: Array) -> Array:
-    """``G(q) − J(q)ᵀu`` [N, N, N m]: f64[3], zero at an equilibrium under the input u."""
-    return model.generalized_force(p, q) - model.actuation_jacobian(p, q).T @ u
+static_residual = model.static_residual
 
 
 def newton_equilibrium(p: Params, q_guess: Array, u: Array, iterations: int = EQUILIBRIUM_ITERATIONS) -> Array:
@@ -138,14 +136,8 @@ def newton_equilibrium(p: Params, q_guess: Array, u: Array, iterations: int = EQ
     Returns:
         The configuration f64[3] after the Newton steps (check ``static_residual`` for convergence).
     """
-    p0, u0 = jax.lax.stop_gradient(p), jax.lax.stop_gradient(u)
-
-    def step(q, _):
-        r = static_residual(p0, q, u0)
-        return q - jnp.linalg.solve(jax.jacfwd(static_residual, argnums=1)(p0, q, u0), r), None
-
-    q, _ = jax.lax.scan(step, jax.lax.stop_gradient(q_guess), None, length=iterations)
-    return q
+    stop = jax.lax.stop_gradient
+    return model.solve_equilibrium(stop(p), stop(q_guess), stop(u), iterations)
 
 
 def implicit_equilibrium(p: Params, q_star: Array, u: Array) -> Array:

@@ -15,8 +15,9 @@ from ._dynamics import (
     damping_matrix, dea_energy, dea_tensions, force_scale, forward_dynamics, generalized_force,
     input_from_voltage, inverse_dynamics, inverse_dynamics_at, inverse_mass, kinetic_energy,
     mass_matrix, mm, passive_force, potential, rotation, solve_2x2, static_input, stiffness,
-    total_energy, voltage_from_input, yeoh_energy_density,
+    static_residual, total_energy, voltage_from_input, yeoh_energy_density,
 )
+from ._statics import rest_pose, solve_equilibrium
 from . import collocated
 
 __all__ = [
@@ -26,5 +27,5 @@ __all__ = [
     "forward_dynamics", "generalized_force", "input_from_voltage", "inverse_dynamics",
     "inverse_dynamics_at", "inverse_mass", "kinetic_energy", "mass_matrix", "mm", "passive_force",
     "potential", "rotation", "solve_2x2", "static_input", "stiffness", "total_energy",
-    "voltage_from_input", "yeoh_energy_density", "collocated",
+    "voltage_from_input", "yeoh_energy_density", "rest_pose", "solve_equilibrium", "static_residual", "collocated",
 ]

@@ -185,6 +185,11 @@ def generalized_force(p: Params, q: Array) -> Array:
     return jax.grad(potential, argnums=1)(p, q)
 
 
+def static_residual(p: Params, q: Array, u: Array) -> Array:
+    """``G(q) − J(q)ᵀu`` [N, N, N m]: f64[3], zero at an equilibrium under the constant input ``u``."""
+    return generalized_force(p, q) - actuation_jacobian(p, q).T @ u
+
+
 def stiffness(p: Params, q: Array, u: Array) -> Array:
     """Open-loop stiffness ``K(q, u) = ∂/∂q [G(q) − J(q)ᵀu]`` at constant input: f64[3, 3].
 
@@ -192,10 +197,7 @@ def stiffness(p: Params, q: Array, u: Array) -> Array:
     potential ``uᵀ l_DE(q)``); an equilibrium is stable when all its
     eigenvalues are positive.
     """
-    def residual(qq):
-        return generalized_force(p, qq) - actuation_jacobian(p, qq).T @ u
-
-    return jax.jacfwd(residual)(q)
+    return jax.jacfwd(static_residual, argnums=1)(p, q, u)
 
 
 def kinetic_energy(p: Params, qd: Array) -> Array:

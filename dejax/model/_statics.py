@@ -5,15 +5,17 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .. import model
-from ..model import Array, Params
+from ._dynamics import static_residual
+from ._params import Array, Params
 
 
 def solve_equilibrium(p: Params, q_guess: Array, u: Array, iterations: int = 50) -> Array:
     """Newton's method on ``G(q) − J(q)ᵀu = 0`` from a guess (fixed iterations).
 
     Converges to the nearest equilibrium, stable or not. Use it for isolated
-    points; Algorithm 1 (``evaluate_grid``) finds all of them.
+    points; Algorithm 1 (``dejax.compute_workspace``) finds all of them. Differentiating
+    through it differentiates the iterations; wrap the arguments in ``jax.lax.stop_gradient``
+    where that is not wanted.
 
     Args:
         p: model parameters.
@@ -24,11 +26,8 @@ def solve_equilibrium(p: Params, q_guess: Array, u: Array, iterations: int = 50)
     Returns:
         The equilibrium configuration, f64[3].
     """
-    def residual(q):
-        return model.generalized_force(p, q) - model.actuation_jacobian(p, q).T @ u
-
     def step(q, _):
-        return q - jnp.linalg.solve(jax.jacfwd(residual)(q), residual(q)), None
+        return q - jnp.linalg.solve(jax.jacfwd(static_residual, argnums=1)(p, q, u), static_residual(p, q, u)), None
 
     q, _ = jax.lax.scan(step, q_guess, None, length=iterations)
     return q

@@ -144,14 +144,8 @@ class RobustnessResult(NamedTuple):
 
 
 def equilibrium(p: Params, q0: Array, u: Array, iters: int = 12) -> Array:
-    """The equilibrium of ``p`` under the constant input ``u`` nearest ``q0`` (Newton): f64[3]."""
-    def res(q):
-        return model.generalized_force(p, q) - model.actuation_jacobian(p, q).T @ u
-
-    def step(q, _):
-        return q - jnp.linalg.solve(jax.jacfwd(res)(q), res(q)), None
-
-    return jax.lax.scan(step, q0, None, length=iters)[0]
+    """The equilibrium of ``p`` under the constant input ``u`` nearest ``q0`` (``model.solve_equilibrium``): f64[3]."""
+    return model.solve_equilibrium(p, q0, u, iters)
 
 
 def _execute(plants, keys, controller, config, estimator, x0, rest):

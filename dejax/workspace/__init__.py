@@ -4,8 +4,8 @@
 streams a large grid to HDF5 (bounded memory, resumable, sharded). The parts:
 ``_kernel`` (the vmapped search over grid lines), ``_grid`` (the grid and its
 refinement lattice), ``_compute`` (the chunked driver and its sinks),
-``_result`` (the ``Workspace``) and ``_statics`` (Newton solves of single
-equilibria).
+``_result`` (the ``Workspace``); Newton solves of single equilibria are
+``dejax.model.solve_equilibrium`` and ``rest_pose``.
 """
 
 from ._grid import Grid, Lattice
@@ -17,7 +17,7 @@ from ._result import Workspace, check_workspace
 from ._compute import (
     DEFAULT_CHUNK_POINTS, MAX_LEVELS, MemorySink, Sink, WorkspaceError, check_settings, compute_workspace, run,
 )
-from ._statics import rest_pose, solve_equilibrium
+from ..model import rest_pose, solve_equilibrium  # the statics of single equilibria, kept here too
 
 __all__ = [
     "Grid", "Lattice", "COUNT_KEYS", "MIN_ROOT_BATCH", "OUTSIDE_Q", "RESIDUAL_TOL", "ROOT_BATCH",
