@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 
 from ..identify import Experiment, IdentificationError, make_experiment
+from ._files import finalize, partial_path
 
 CSV_COLUMNS = ("t", "v1", "v2", "qx", "qy", "alpha")
 """The columns an experiment CSV must have."""
@@ -104,7 +105,7 @@ def write_experiment(path: str | os.PathLike, experiment: Experiment) -> None:
         DataFileError: another suffix, or the file cannot be written.
     """
     path = pathlib.Path(path)
-    tmp = path.with_name(path.name + ".partial")
+    tmp = partial_path(path)
     t, v, q = (np.asarray(a, dtype=np.float64) for a in experiment)
     suffix = path.suffix.lower()
     try:
@@ -121,7 +122,7 @@ def write_experiment(path: str | os.PathLike, experiment: Experiment) -> None:
         else:
             raise DataFileError(f"experiment file {str(path)!r}: suffix {path.suffix!r}; "
                                 f".csv or one of {', '.join(HDF5_SUFFIXES)} is required")
-        os.replace(tmp, path)
+        finalize(path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise DataFileError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None

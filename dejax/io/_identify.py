@@ -19,7 +19,6 @@ Files are written as ``NAME.partial`` and renamed when complete.
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import os
 import pathlib
@@ -28,19 +27,34 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .. import __version__
 from ..identify import Experiment, IdentificationResult, ParameterDistribution
 from ..model import Params, ParamsError, params_from_dict, save_params
+from ._files import finalize, partial_path, write_header
 
 
 class ReportFileError(ValueError):
     """An identification report that cannot be read or written."""
 
 
-def partial(path: str | os.PathLike) -> pathlib.Path:
-    """The temporary name ``NAME.partial`` a file is written under."""
-    path = pathlib.Path(path)
-    return path.with_name(path.name + ".partial")
+def _write_partial(path: pathlib.Path, write, final: bool, what: str) -> pathlib.Path:
+    """``write(NAME.partial)``, then rename it to ``NAME`` if ``final``; nothing is left on failure.
+
+    Returns:
+        The path written (``NAME``, or ``NAME.partial`` with ``final=False``).
+
+    Raises:
+        ReportFileError: the file cannot be written.
+    """
+    tmp = partial_path(path)
+    try:
+        write(tmp)
+        if final:
+            finalize(path)
+            return path
+        return tmp
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ReportFileError(f"cannot write {what} {str(path)!r}: {exc.strerror or exc}") from None
 
 
 def write_report(path: str | os.PathLike, result: IdentificationResult, experiment: Experiment, *,
@@ -61,9 +75,7 @@ def write_report(path: str | os.PathLike, result: IdentificationResult, experime
     Raises:
         ReportFileError: the file cannot be written.
     """
-    path = pathlib.Path(path)
-    tmp = partial(path)
-    try:
+    def write(tmp):
         with h5py.File(tmp, "w") as f:
             a = f.attrs
             a["fit_percent"] = np.asarray(result.fit_percent, dtype=np.float64)
@@ -74,9 +86,8 @@ def write_report(path: str | os.PathLike, result: IdentificationResult, experime
             a["iterations"], a["evaluations"] = int(result.iterations), int(result.evaluations)
             a["converged"], a["interrupted"] = bool(result.converged), bool(result.interrupted)
             a["message"] = result.message
-            a["params"], a["start_params"] = result.params.to_json(), result.start_params.to_json()
-            a["dejax_version"] = __version__
-            a["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            write_header(f, result.params)
+            a["start_params"] = result.start_params.to_json()
             for key, value in attrs.items():
                 a[key] = value if isinstance(value, (str, bool, int, float)) else json.dumps(value)
             g = f.create_group("parameters")
@@ -96,13 +107,8 @@ def write_report(path: str | os.PathLike, result: IdentificationResult, experime
             x["t"], x["voltage"] = np.asarray(experiment.t), np.asarray(experiment.voltage)
             x["q_measured"], x["q_simulated"] = np.asarray(experiment.q), np.asarray(result.q)
             x["residual"] = np.asarray(experiment.q) - np.asarray(result.q)
-        if final:
-            os.replace(tmp, path)
-            return path
-        return tmp
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise ReportFileError(f"cannot write report {str(path)!r}: {exc.strerror or exc}") from None
+
+    return _write_partial(pathlib.Path(path), write, final, "report")
 
 
 def write_fit_params(path: str | os.PathLike, params: Params, *, final: bool = True) -> pathlib.Path:
@@ -114,17 +120,7 @@ def write_fit_params(path: str | os.PathLike, params: Params, *, final: bool = T
     Raises:
         ReportFileError: the file cannot be written.
     """
-    path = pathlib.Path(path)
-    tmp = partial(path)
-    try:
-        save_params(params, tmp)
-        if final:
-            os.replace(tmp, path)
-            return path
-        return tmp
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise ReportFileError(f"cannot write parameter file {str(path)!r}: {exc.strerror or exc}") from None
+    return _write_partial(pathlib.Path(path), lambda tmp: save_params(params, tmp), final, "parameter file")
 
 
 def read_report(path: str | os.PathLike) -> dict:

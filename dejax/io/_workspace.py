@@ -13,7 +13,7 @@ from ..workspace import (
     COUNT_KEYS, DEFAULT_CHUNK_POINTS, ROW_FIELDS, Grid, Workspace, WorkspaceError, check_settings, run,
 )
 from ._files import (
-    FileError, check_readable, check_writable, finalize, now_iso, open_partial, params_of, params_of_json, partial_path,
+    FileError, atomic_h5, check_readable, check_writable, finalize, now_iso, open_partial, params_of, params_of_json, partial_path,
     same_file, write_header,
 )
 
@@ -151,18 +151,12 @@ def _write_workspace(f: h5py.File, ws: Workspace) -> None:
     f.attrs["complete"] = True
 
 
-def save_workspace(path: str | os.PathLike, ws: Workspace) -> None:
-    """Write a ``Workspace`` to HDF5, atomically (``dejax.Workspace.save``)."""
-    out = check_writable(path)
-    tmp = partial_path(out)
-    f = open_partial(out)
-    try:
-        with f:
-            _write_workspace(f, ws)
-        finalize(out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+def save_workspace(path: str | os.PathLike, ws: Workspace, inputs=()) -> None:
+    """Write a ``Workspace`` to HDF5, atomically (``dejax.Workspace.save``).
+
+    ``inputs``: the files the caller read, which ``path`` must not be (``check_writable``).
+    """
+    atomic_h5(path, lambda f: _write_workspace(f, ws), inputs)
 
 
 def load_workspace(path: str | os.PathLike, *, params: Params | None = None) -> Workspace:
@@ -299,5 +293,5 @@ def merge_workspaces(paths, out) -> dict:
             counts[k] += v
     ws = Workspace(rows=rows, params=params_of_json(first["params"]), grid=Grid(**json.loads(first["grid"])),
                    levels=int(first["refine"]), shard=(0, 1), counts=counts, chunk_lines=int(first["chunk_lines"]))
-    save_workspace(out, ws)
+    save_workspace(out, ws, paths)
     return counts
