@@ -30,17 +30,6 @@ PLANNERS = ("auto",) + PARAMETRIZATIONS + ("input",)
 """What ``plan``'s ``parametrization`` accepts: ``auto`` picks per task (``docs/algorithms.md``)."""
 
 
-def _finite(name: str, value, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise PlanningError(f"{name}={value!r} must be a number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise PlanningError(f"{name}={value!r} must be finite")
-    if positive and not value > 0:
-        raise PlanningError(f"{name}={value!r} must be > 0")
-    return value
-
-
 @dataclasses.dataclass(frozen=True)
 class Quintic:
     """A rest-to-rest move: α from ``alpha_start_deg`` to ``alpha_end_deg`` in ``duration_s``.
@@ -58,10 +47,7 @@ class Quintic:
     duration_s: float
 
     def __post_init__(self):
-        _limits.check_quintic(self.alpha_start_deg, self.alpha_end_deg, self.duration_s, PlanningError)  # issue 28
-        _finite("alpha_start_deg", self.alpha_start_deg)
-        _finite("alpha_end_deg", self.alpha_end_deg)
-        _finite("duration_s", self.duration_s, positive=True)
+        _limits.check_quintic(self.alpha_start_deg, self.alpha_end_deg, self.duration_s, PlanningError)
 
     profile = "quintic"
 
@@ -104,11 +90,7 @@ class Sine:
 
     def __post_init__(self):
         _limits.check_sine(self.amplitude_deg, self.frequency_hz, self.duration_s, self.center,
-                           PlanningError)  # issue 28
-        _finite("amplitude_deg", self.amplitude_deg)
-        _finite("frequency_hz", self.frequency_hz, positive=True)
-        _finite("duration_s", self.duration_s, positive=True)
-        _finite("center", self.center)
+                           PlanningError)
 
     profile = "sine"
 
@@ -289,7 +271,7 @@ def plan(params: Params, workspace: Workspace, task: Task, *, method: str = "gra
                                  or max_iter < 0):
         raise PlanningError(f"max_iter={max_iter!r} must be an integer >= 0")
     _check(params, workspace, [task])
-    _limits.check_max_iter(max_iter, PlanningError)  # issue 28: documented limits (dejax._limits)
+    _limits.check_max_iter(max_iter, PlanningError)
     _limits.check_seed(seed, PlanningError)
     _limits.check_plan_memory([task.duration_s], PlanningError)
     _limits.check_resolved(np.degrees(workspace.q[:, 2]), task.alpha_span_deg(), ALPHA_TOL_DEG, PlanningError)
@@ -345,7 +327,7 @@ def plan_batch(params: Params, workspace: Workspace, tasks: Sequence[Task], *, p
     if parametrization not in ("auto", "band"):
         raise PlanningError(f"plan_batch plans with parametrization 'auto' or 'band', not {parametrization!r}")
     _check(params, workspace, tasks, numbered=True)
-    _limits.check_max_iter(max_iter, PlanningError)  # issue 28: documented limits (dejax._limits)
+    _limits.check_max_iter(max_iter, PlanningError)
     _limits.check_plan_memory([t.duration_s for t in tasks], PlanningError)
     for i, t in enumerate(tasks):
         _limits.check_resolved(np.degrees(workspace.q[:, 2]), t.alpha_span_deg(), ALPHA_TOL_DEG, PlanningError,

@@ -120,18 +120,23 @@ STATION_NEWTON_ITERATIONS = 12
 """Newton iterations that invert the centreline's α(x) for ``SINE_IN_ALPHA`` (from the centre station)."""
 
 
-def centre_alpha(band: Band, x: Array) -> tuple[Array, Array]:
-    """The centreline's α [rad] and dα/dx [rad/m] at stations x [m] (elementwise)."""
+def centre_alpha(band: Band, x: Array, series: Array | None = None) -> tuple[Array, Array]:
+    """The centreline's α [rad] and dα/dx [rad/m] at stations x [m] (elementwise).
+
+    ``series``: the α row's ``chebyshev_derivative_series``, when the caller has it already.
+    """
+    series = chebyshev_derivative_series(band.centre[2]) if series is None else series
     s = _x_of(band, x)
-    series = chebyshev_derivative_series(band.centre[2])
     return chebyshev_eval(series[0], s), chebyshev_eval(series[1], s) * 2.0 / (band.hi - band.lo)
 
 
 def station_of_alpha(band: Band, alpha: Array, x_start: Array) -> Array:
     """The station x [m] where the centreline's α equals ``alpha`` [rad] (elementwise), by Newton's method
     from ``x_start`` within the band; α must be monotone in x between them."""
+    series = chebyshev_derivative_series(band.centre[2])
+
     def body(_, x):
-        a, da = centre_alpha(band, x)
+        a, da = centre_alpha(band, x, series)
         return jnp.clip(x - (a - alpha) / da, band.lo, band.hi)
 
     return jax.lax.fori_loop(0, STATION_NEWTON_ITERATIONS, body, jnp.broadcast_to(x_start, jnp.shape(alpha)))
@@ -189,7 +194,7 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
                             "parametrization walks qx and cannot plan it (use the paper parametrization)")
     follow = _alpha_sine_band(p, ws_q, ws_u, a, center, lo, hi) if profile == "sine" else None
     if follow is not None:  # the centreline's α follows the requested sine, from its exact centre point
-        band, x_c, q_start = follow
+        band, q_start = follow
         q_end, pinned = q_start, q_start[None]
         kind, x0, x1 = SINE_IN_ALPHA, float(center), float(a)
     else:
@@ -205,16 +210,12 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     return spec._replace(qxd0=xd0)
 
 
-ALPHA_BAND_PADS = "max(span/2, 1 mm), max(span, 2 mm), span/4"
-"""How far ``_alpha_sine_band`` widens the stations of a sine's extreme equilibria, in the order tried."""
-
-
 def _alpha_sine_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, amp: float, center: float, lo: float,
-                     hi: float) -> tuple[Band, float, np.ndarray] | None:
-    """A band whose centreline's α is monotone in x and spans ``center ± |amp|`` [rad], its station at α =
-    center, and that centre point (an exact equilibrium), f64[3]; None if the stations ``lo .. hi``
-    [m], widened on both sides by ``ALPHA_BAND_PADS``, hold no such band (then the sine is planned in
-    qx)."""
+                     hi: float) -> tuple[Band, np.ndarray] | None:
+    """A band whose centreline's α is monotone in x and spans ``center ± |amp|`` [rad], and its centre point
+    at α = center (an exact equilibrium, f64[3]; its qx is the station there); None if the stations ``lo .. hi``
+    [m], widened on both sides by max(span/2, 1 mm), max(span, 2 mm) or span/4 (tried in that order),
+    hold no such band (then the sine is planned in qx)."""
     span = hi - lo
     for pad in (max(0.5 * span, 1e-3), max(span, 2e-3), 0.25 * span):
         try:
@@ -230,7 +231,7 @@ def _alpha_sine_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, amp: float, 
             continue
         order = np.argsort(al)
         x_c = station_of_alpha(band, jnp.asarray(center), jnp.asarray(np.interp(center, al[order], xs[order])))
-        return band, float(x_c), np.asarray(band_centre(band, x_c))
+        return band, np.asarray(band_centre(band, x_c))
     return None
 
 
