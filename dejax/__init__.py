@@ -17,18 +17,56 @@ Subpackages hold the parts, layered one way: ``model`` → ``workspace`` /
 
 __version__ = "0.2.0"
 
-from . import _config  # noqa: F401,E402
-from . import control, identify, model, planning, robustness, simulate, workspace  # noqa: E402
-from ._cache import enable_cache  # noqa: E402
-from .identify import Experiment, IdentificationError, IdentificationResult, ParameterDistribution  # noqa: E402
-from .control import Gains, Reference, pfl_input  # noqa: E402
-from .model import Params, ParamsError, collocated, load_params, save_params  # noqa: E402
-from .planning import PlanningError, PlanResult, Quintic, Sine, plan_batch  # noqa: E402
-from .planning import plan_task as plan  # noqa: E402
-from .workspace import Grid, Workspace, WorkspaceError, compute_workspace  # noqa: E402
+import importlib
+from typing import TYPE_CHECKING
+
+from . import _config  # noqa: F401  (64-bit JAX)
+from ._cache import enable_cache
+
+_SUBPACKAGES = ("control", "identify", "model", "planning", "robustness", "simulate", "workspace")
+"""Imported on first use (``__getattr__``), so a command loads only the parts it needs."""
+
+_NAMES = {
+    "Experiment": ("identify", "Experiment"), "IdentificationError": ("identify", "IdentificationError"),
+    "IdentificationResult": ("identify", "IdentificationResult"),
+    "ParameterDistribution": ("identify", "ParameterDistribution"),
+    "Gains": ("control", "Gains"), "Reference": ("control", "Reference"), "pfl_input": ("control", "pfl_input"),
+    "Params": ("model", "Params"), "ParamsError": ("model", "ParamsError"), "collocated": ("model", "collocated"),
+    "load_params": ("model", "load_params"), "save_params": ("model", "save_params"),
+    "PlanningError": ("planning", "PlanningError"), "PlanResult": ("planning", "PlanResult"),
+    "Quintic": ("planning", "Quintic"), "Sine": ("planning", "Sine"), "plan_batch": ("planning", "plan_batch"),
+    "plan": ("planning", "plan_task"),
+    "Grid": ("workspace", "Grid"), "Workspace": ("workspace", "Workspace"),
+    "WorkspaceError": ("workspace", "WorkspaceError"), "compute_workspace": ("workspace", "compute_workspace"),
+}
+"""The public names defined in the subpackages: ``name -> (subpackage, attribute)``."""
 
 
-def load_workspace(path, *, params=None) -> Workspace:
+def __getattr__(name: str):
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f".{name}", __name__)
+    if name in _NAMES:
+        package, attr = _NAMES[name]
+        value = getattr(importlib.import_module(f".{package}", __name__), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # the names as static analysis sees them
+    from . import control, identify, model, planning, robustness, simulate, workspace
+    from .control import Gains, Reference, pfl_input
+    from .identify import Experiment, IdentificationError, IdentificationResult, ParameterDistribution
+    from .model import Params, ParamsError, collocated, load_params, save_params
+    from .planning import PlanningError, PlanResult, Quintic, Sine, plan_batch
+    from .planning import plan_task as plan
+    from .workspace import Grid, Workspace, WorkspaceError, compute_workspace
+
+def load_workspace(path, *, params=None) -> "Workspace":
     """Read a workspace file (``Workspace.save``, ``dejax workspace``); see ``dejax.io.load_workspace``."""
     from .io import load_workspace as _load
 

@@ -40,6 +40,9 @@ def enable_cache() -> str | None:
     unless ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` is set): a plan is made of many small
     programs.
 
+    The planners' exported programs (``dejax._optimise.exported``, so that a warm run does not
+    trace them) are kept in the ``exported`` subfolder of the same folder.
+
     Returns:
         The cache folder, or None when off or not writable (then every run compiles anew).
     """

@@ -23,9 +23,9 @@ REPRODUCE_GRID = (200, 200, 400)
 """The paper's (l1, l2, α) grid counts."""
 
 CASES = (
-    ("Fig. 4: quintic -24.27 -> +24.27 deg", Quintic(-24.27, 24.27, 2.0), "fig4"),
+    ("Fig. 4: -24.27 -> +24.27 deg rest to rest", Quintic(-24.27, 24.27, 2.0), "fig4"),
     ("Fig. 5: sine 24 deg 0.5 Hz", Sine(24.0, 0.5, 2.0), "fig5"),
-    ("one side: quintic -24.27 -> -15 deg", Quintic(-24.27, -15.0, 1.0), "side_quintic"),
+    ("one side: -24.27 -> -15 deg rest to rest", Quintic(-24.27, -15.0, 1.0), "side_quintic"),
     ("one side: sine 5 deg 1 Hz about -15", Sine(5.0, 1.0, 2.0, center=-15.0), "side_sine"),
 )
 """The planning cases: label, task, file stem."""

@@ -71,14 +71,13 @@ from ._retry import (
     run_task,
     task_planner,
 )
+from ._endpoints import ALPHA_TOL_DEG, equilibrium_at, nearest_equilibrium
 from ._tasks import (
-    ALPHA_TOL_DEG,
     PARAMETRIZATIONS,
     PIN_WIDTH,
     TaskResult,
     TaskSpec,
     band_task,
-    nearest_equilibrium,
     plan_spec,
     station,
     track,
@@ -103,7 +102,7 @@ __all__ = [
     "feasibility", "plan", "plan_from_samples", "plan_zero_dynamics", "plan_zero_dynamics_jet", "CENTRE_TOL",
     "STATIONARITY_TOL", "Band", "Pins", "band_centre", "fit_band", "pin_band", "pinned_centre",
     "pinned_centre_jet", "plan_band", "unactuated_balance", "ALPHA_TOL_DEG", "PARAMETRIZATIONS", "PIN_WIDTH",
-    "TaskResult", "TaskSpec", "band_task", "nearest_equilibrium", "plan_spec", "station", "track", "NO_HUMP",
+    "TaskResult", "TaskSpec", "band_task", "equilibrium_at", "nearest_equilibrium", "plan_spec", "station", "track", "NO_HUMP",
     "RetryResult", "band_attempt", "jit_attempt", "paper_planner", "random_humps", "random_retry", "run_task",
     "task_planner", "refinement", "input_space", "auto_batch", "auto_task", "crosses_straight_pose",
     "input_config", "max_iter_override", "succeeded", "verdict", "METHODS", "PLANNERS", "PlanResult", "Quintic",

@@ -17,7 +17,8 @@ from ..workspace import Workspace, WorkspaceError, check_workspace
 from ._common import PlanningError
 from ._dispatch import auto_batch, auto_task, input_config, max_iter_override, verdict
 from ._retry import run_task
-from ._tasks import ALPHA_TOL_DEG, PARAMETRIZATIONS, TaskResult
+from ._endpoints import ALPHA_TOL_DEG
+from ._tasks import PARAMETRIZATIONS, TaskResult
 from ._zero_dynamics import Plan
 from .input_space import input_task
 from .refinement import band_batch, batch_config, refine_task, task_specs
@@ -53,7 +54,8 @@ class Quintic:
 
     @property
     def label(self) -> str:
-        return f"quintic {self.alpha_start_deg:g} {self.alpha_end_deg:g} T={self.duration_s:g}"
+        """``"alpha A -> B deg rest to rest T=…"``: the request, not the profile a planner may follow."""
+        return f"alpha {self.alpha_start_deg:g} -> {self.alpha_end_deg:g} deg rest to rest T={self.duration_s:g}"
 
     def arguments(self) -> tuple:
         """The planners' task tuple ``(profile, α_start, α_end, T, 0)`` [rad, rad, s, rad]."""
@@ -96,7 +98,8 @@ class Sine:
 
     @property
     def label(self) -> str:
-        return f"sine {self.amplitude_deg:g} {self.frequency_hz:g} c={self.center:g} T={self.duration_s:g}"
+        """``"alpha sine A deg F Hz c=C T=…"``."""
+        return f"alpha sine {self.amplitude_deg:g} deg {self.frequency_hz:g} Hz c={self.center:g} T={self.duration_s:g}"
 
     def arguments(self) -> tuple:
         """The planners' task tuple ``(profile, A, f, T, C)`` [rad, Hz, s, rad]."""

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import model
+from .._optimise.exported import exported
 from ..model import Array, Params
 from ._chebyshev import chebyshev_eval, chebyshev_jet
 from ._common import PlanningError, TimeFn
@@ -93,7 +94,7 @@ def _centre_point(p: Params, qx: Array, guess: Array, iterations: int = 30) -> t
     return q_of(v), res
 
 
-_centre_points = jax.jit(jax.vmap(_centre_point, in_axes=(None, 0, 0)))
+_centre_points = exported(jax.vmap(_centre_point, in_axes=(None, 0, 0)), name="band.centre_points")
 
 
 class Band(NamedTuple):
@@ -132,10 +133,10 @@ def band_centre(band: Band, x: Array) -> Array:
     return jax.vmap(chebyshev_eval, in_axes=(0, None))(band.centre, _x_of(band, x))
 
 
-_band_centres = jax.jit(jax.vmap(band_centre, in_axes=(None, 0)))
+_band_centres = exported(jax.vmap(band_centre, in_axes=(None, 0)), name="band.band_centres")
 
 
-_static_inputs = jax.jit(jax.vmap(model.static_input, in_axes=(None, 0)))
+_static_inputs = exported(jax.vmap(model.static_input, in_axes=(None, 0)), name="band.static_inputs")
 
 
 def fit_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, lo: float, hi: float, nodes: int = 48) -> Band:
@@ -168,7 +169,7 @@ def fit_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, lo: float, hi: float
     stations = 0.5 * (hi + lo) + 0.5 * (hi - lo) * np.concatenate([xn, xm])
     guess = np.stack([np.interp(stations, best[:, 0], best[:, 1]),
                       np.interp(stations, best[:, 0], best[:, 2])], axis=1)
-    q, res = _centre_points(p, jnp.asarray(stations), jnp.asarray(guess))
+    q, res = _centre_points(p, stations, guess)  # NumPy in: no eager transfer program per shape
     q, res = np.asarray(q), np.asarray(res)
     bad = ~(res <= 1.0)
     if bad.any():
@@ -176,11 +177,11 @@ def fit_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, lo: float, hi: float
         raise PlanningError(f"the band centreline did not converge at qx = {x * 1e3:.3f} mm "
                             f"({int(bad.sum())} of {len(res)} points); the workspace may not cover this range")
     cc = np.polynomial.chebyshev.chebfit(xn, q[:nodes], nodes - 1).T
-    band = Band(jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(cc), jnp.asarray(0.0), jnp.asarray(0.0))
-    qm = np.asarray(_band_centres(band, jnp.asarray(stations[nodes:])))
+    band = Band(jnp.asarray(lo), jnp.asarray(hi), jax.device_put(cc), jnp.asarray(0.0), jnp.asarray(0.0))
+    qm = np.asarray(_band_centres(band, stations[nodes:]))
     scale = np.array([1.0, 1.0, p.Lb])
     err = float(np.abs((qm - q[nodes:]) * scale).max())
-    um = np.asarray(_static_inputs(p, jnp.asarray(q[nodes:])))
+    um = np.asarray(_static_inputs(p, q[nodes:]))
     return band._replace(interp_error=jnp.asarray(err),
                          margin=jnp.asarray(float(np.minimum(um, p.u_max - um).min())))
 
@@ -206,8 +207,8 @@ def pin_band(band: Band, points: np.ndarray, width: float) -> Pins:
     """Pins through the equilibria ``points`` (f64[P, 3]; their qx are the stations)."""
     x = np.asarray(points)[:, 0]
     phi = np.exp(-(((x[:, None] - x[None, :]) / width) ** 2))
-    delta = np.asarray(points) - np.asarray(_band_centres(band, jnp.asarray(x)))
-    return Pins(jnp.asarray(x), jnp.asarray(np.linalg.solve(phi, delta)), jnp.asarray(width))
+    delta = np.asarray(points) - np.asarray(_band_centres(band, x))
+    return Pins(jax.device_put(x), jax.device_put(np.linalg.solve(phi, delta)), jnp.asarray(width))
 
 
 def _pin_gaussians(pins: Pins, x: Array) -> tuple[Array, Array]:

@@ -5,8 +5,8 @@
 * A rest-to-rest move from α_start to α_end: the plan starts within
   ``ARRIVAL_TOL_DEG`` of α_start and ends at rest (``|q̇(T)|`` within
   ``REST_TOL``) within ``ARRIVAL_TOL_DEG`` of α_end. The planners start and end
-  at workspace equilibria, the nearest ones to the requested angles; the goal
-  line says how far those are from the request.
+  at the equilibria at exactly the requested angles (``_endpoints.equilibrium_at``);
+  the goal line says how far the plan's ends are from the request.
 
 ``u ∈ U`` along the plan and the closed-loop tracking are checked beside the
 goal (``_dispatch.succeeded``).

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..model import Params
 from ._common import PlanningError, TimeFn
+from ._endpoints import equilibrium_at, equilibrium_with, nearest_equilibrium
 from ._paper_fit import QyFit, fit_qy, path_through_set, qy_of_alpha
 from ._profiles import Hump, derivatives, hump_fn, quintic, sinusoid
 from ._tasks import (
@@ -20,7 +21,6 @@ from ._tasks import (
     TaskResult,
     TaskSpec,
     band_task,
-    nearest_equilibrium,
     plan_spec,
     track,
 )
@@ -128,13 +128,13 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
         steps = int(round(duration / dt))
         return (lambda h: band_attempt(p, spec, h, steps)), spec.band
     if profile == "quintic":
-        q_start = nearest_equilibrium(ws_q, ws_stable, a)
-        q_end = nearest_equilibrium(ws_q, ws_stable, b)
+        q_start = equilibrium_at(p, ws_q, ws_stable, a)
+        q_end = equilibrium_at(p, ws_q, ws_stable, b)
         lo_q, hi_q = q_start, q_end
     elif profile == "sine":
         if not b > 0:
             raise PlanningError(f"sine frequency {b!r} must be > 0 Hz")
-        q_start = nearest_equilibrium(ws_q, ws_stable, center)
+        q_start = equilibrium_at(p, ws_q, ws_stable, center)
         lo_q = nearest_equilibrium(ws_q, ws_stable, center - abs(a))
         hi_q = nearest_equilibrium(ws_q, ws_stable, center + abs(a))
     else:
@@ -144,6 +144,11 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
     alpha_fn = quintic(q_start[2], q_end[2], duration) if profile == "quintic" else sinusoid(a, b, q_start[2])
     path = path_through_set(ws_q, lo_q, hi_q)
     fit = fit_qy(path, lo_q, hi_q)
+    if profile == "sine":  # start on the fitted qy(α), at exactly the requested centre, where it has one
+        try:
+            q_start = equilibrium_with(p, float(qy_of_alpha(fit, jnp.asarray(center))), center, float(q_start[0]))
+        except PlanningError:
+            pass  # the fit misses the equilibria at the centre: start at the one nearest the workspace's
     # A sinusoid starts moving: start q̇x on the equilibrium set's slope
     # dqx/dα (local least-squares line through the path near α(0)) times α̇(0).
     _, alpha_d0, _ = derivatives(alpha_fn, jnp.array(0.0))

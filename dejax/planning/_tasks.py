@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -10,42 +11,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import control
+from .._optimise.exported import exported
 from .._optimise.programs import Programs
 from ..model import Array, Params
 from ._band import Band, Pins, _x_of, band_centre, fit_band, pin_band, plan_band
 from ._chebyshev import chebyshev_derivative_series, chebyshev_eval
 from ._common import PlanningError, TimeFn
+from ._endpoints import equilibrium_at, nearest_equilibrium
 from ._profiles import Hump, derivatives
 from ._zero_dynamics import Feasibility, Plan
-
-ALPHA_TOL_DEG = 0.5
-"""Largest allowed gap [deg] between a requested angle and the workspace's nearest equilibrium."""
-
-
-def nearest_equilibrium(ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float,
-                        tol_deg: float = ALPHA_TOL_DEG, near_qx: float | None = None) -> np.ndarray:
-    """The workspace equilibrium nearest in α (stable ones preferred), f64[3].
-
-    With ``near_qx`` [m]: of the equilibria within ``tol_deg`` of α, the one
-    nearest to that qx (α = 0, say, is reached at three places on the band).
-
-    Raises:
-        PlanningError: when no equilibrium lies within ``tol_deg`` of α.
-    """
-    gap = np.abs(ws_q[:, 2] - alpha)
-    if near_qx is not None and (gap <= np.radians(tol_deg)).any():
-        idx = np.nonzero(gap <= np.radians(tol_deg))[0]
-        return ws_q[idx[np.argmin(np.abs(ws_q[idx, 0] - near_qx))]]
-    for mask in (ws_stable.astype(bool), np.ones(len(ws_q), bool)):
-        if mask.any() and gap[mask].min() <= np.radians(tol_deg):
-            k = np.nonzero(mask)[0][np.argmin(gap[mask])]
-            return ws_q[k]
-    lo, hi = np.degrees(ws_q[:, 2].min()), np.degrees(ws_q[:, 2].max())
-    raise PlanningError(f"no equilibrium within {tol_deg} deg of alpha={np.degrees(alpha):.3f} deg in the "
-                        f"workspace (its equilibria span {lo:.2f} .. {hi:.2f} deg, the nearest is "
-                        f"{np.degrees(gap.min()):.3f} deg away); compute the workspace on a finer grid or with "
-                        "refinement levels ('dejax workspace --levels 2', levels=2)")
-
 
 PARAMETRIZATIONS = ("band", "paper")
 """``band``: qy and α along the band's exact centreline, walked by a station in
@@ -164,12 +138,21 @@ def plan_spec(p: Params, spec: TaskSpec, qy_correction: TimeFn, dt: float | None
 
 def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
               b: float, duration: float, center: float = 0.0) -> TaskSpec:
-    """Describe one task in the band parametrization (arguments as ``task_planner``)."""
+    """Describe one task in the band parametrization (arguments as ``task_planner``).
+
+    A move starts and ends at the equilibria at exactly α = a and α = b, and a sine is centred on
+    the equilibrium at exactly α = center (``equilibrium_at``); its swing's extremes are taken
+    from the workspace's equilibria nearest center ± |a|.
+
+    Raises:
+        PlanningError: for a bad duration, profile or frequency, an angle with no equilibrium
+            in U (``equilibrium_at``), or a move too short in qx for the band.
+    """
     if not duration > 0:
         raise PlanningError(f"duration={duration!r} must be > 0 s")
     if profile == "quintic":
-        q_start = nearest_equilibrium(ws_q, ws_stable, a)
-        q_end = nearest_equilibrium(ws_q, ws_stable, b)
+        q_start = equilibrium_at(p, ws_q, ws_stable, a)
+        q_end = equilibrium_at(p, ws_q, ws_stable, b)
         kind, x0, x1, freq = 0, float(q_start[0]), float(q_end[0]), 0.0
         lo, hi = sorted((x0, x1))
         pinned = np.stack([q_start, q_end])
@@ -181,7 +164,7 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
         # The station swings between the qx of the extreme equilibria, from the
         # centre equilibrium nearest their midpoint, in the direction that makes
         # α start towards center + a.
-        q_start = nearest_equilibrium(ws_q, ws_stable, center, near_qx=0.5 * (lo_q[0] + hi_q[0]))
+        q_start = equilibrium_at(p, ws_q, ws_stable, center, near_qx=0.5 * (lo_q[0] + hi_q[0]))
         q_end = q_start
         amp_x = float(np.sign(a) * 0.5 * (hi_q[0] - lo_q[0]))
         kind, x0, x1, freq = 1, float(q_start[0]), amp_x, float(b)
@@ -206,7 +189,7 @@ def band_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
     f = lambda v: jnp.asarray(v, float)  # noqa: E731
     spec = TaskSpec(band, pins, jnp.asarray(kind), f(x0), f(x1), f(freq), f(duration), f(q_start[0]), f(0.0),
                     jnp.asarray(q_end))
-    _, xd0, _ = derivatives(lambda t: station(spec, t), jnp.array(0.0))
+    xd0 = _station_rate(spec)
     return spec._replace(qxd0=xd0)
 
 
@@ -235,26 +218,31 @@ def _alpha_sine_band(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, amp: float, 
     return None
 
 
-_centre_alphas = jax.jit(lambda band, xs: centre_alpha(band, xs)[0])
+_centre_alphas = exported(lambda band, xs: centre_alpha(band, xs)[0], name="tasks.centre_alphas")
+_station_rate = exported(lambda spec: derivatives(lambda t: station(spec, t), jnp.array(0.0))[1],
+                         name="tasks.station_rate")
+"""The planned station's rate ẋ(0) [m/s] of a task (one program, not one per operation)."""
 
 
 PROGRAMS = Programs(maxsize=4)
-"""The tracking check's built program (one jit; XLA keeps one executable per shape and step)."""
+"""The tracking check's built programs, one per time step dt (each ``exported``: one program per shape)."""
 
 
 def _closed_loop(p, gains, q0, qd0, ref, dt):
     """The PFL closed loop, compiled once per (shapes, dt) and reused across tasks."""
     from .. import simulate
 
-    run = PROGRAMS.get("closed_loop", lambda: jax.jit(simulate.closed_loop,
-                                                      static_argnames=("dt", "saturation", "sample_hold")))
-    return run(p, gains, q0, qd0, ref, dt=float(dt))
+    dt = float(dt)
+    run = PROGRAMS.get(("closed_loop", dt), lambda: exported(functools.partial(simulate.closed_loop, dt=dt),
+                                                             name="tasks.closed_loop", static=(dt,)))
+    return run(p, gains, q0, qd0, ref)
 
 
 def track(p: Params, pl: Plan, dt: float):
     """PFL closed loop (saturation on) from the plan's start; returns (rollout, max err, RMS err, u in U)."""
-    cl = _closed_loop(p, control.Gains(), pl.q[0], pl.qd[0], pl.ref, dt)
-    err = np.abs(np.asarray(cl.q - pl.q))
+    q, qd = np.asarray(pl.q), np.asarray(pl.qd)  # host copies: no eager device operation per index
+    cl = _closed_loop(p, control.Gains(), q[0], qd[0], pl.ref, dt)
+    err = np.abs(np.asarray(cl.q) - q)
     finite = bool(np.isfinite(err).all())
     u = np.asarray(cl.u)
     return (cl, float(err.max()) if finite else float("inf"),

@@ -40,7 +40,6 @@ Many tasks are refined in one vmapped, jitted call (``refine_batch``).
 
 from __future__ import annotations
 
-import functools
 import time
 from typing import NamedTuple
 
@@ -52,13 +51,14 @@ import optax
 from .. import control, simulate
 from .._optimise import lanes as _lanes
 from .._optimise import lm as _lm
+from .._optimise.exported import exported
 from .._optimise.programs import Programs
 from .._progress import Progress
 from ..model import Array, Params
 from ._chebyshev import chebyshev_eval
 from ._common import TimeFn, each_task
 from ._tasks import TaskResult, TaskSpec, band_task, plan_spec, track
-from ._zero_dynamics import Plan, feasibility
+from ._zero_dynamics import Feasibility, Plan, feasibility
 
 CORRECTION_SCALE = 1e-3
 """Scale h of the qy correction [m]."""
@@ -235,14 +235,15 @@ def _make_step(p: Params, cfg: RefineConfig, steps: int):
         new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(stop, a, b), state, new_state)
         return theta_new, new_state, val, aux, g
 
-    check = jax.jit(jax.vmap(lambda th, sp: loss(p, sp, th, cfg, steps)))
+    static = (p, cfg, steps)
+    check = exported(jax.vmap(lambda th, sp: loss(p, sp, th, cfg, steps)), name="refine.check", static=static)
 
     def with_res(theta, spec):
         r, aux = residuals(p, spec, theta, cfg, steps)
         return r, (r, aux)
 
-    jac = jax.jit(jax.vmap(jax.jacfwd(with_res, has_aux=True)))
-    return opt, jax.jit(jax.vmap(one)), check, jac
+    jac = exported(jax.vmap(jax.jacfwd(with_res, has_aux=True)), name="refine.jacobian", static=static)
+    return opt, exported(jax.vmap(one), name="refine.step", static=static), check, jac
 
 
 PROGRAMS = Programs(maxsize=16)
@@ -365,9 +366,15 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
     return theta
 
 
-@functools.partial(jax.jit, static_argnums=(3,))
-def _verify_plan(p: Params, spec: TaskSpec, theta: Array, steps: int) -> Plan:
-    return plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
+def _verify_plan(p: Params, spec: TaskSpec, theta: Array, steps: int) -> tuple[Plan, Feasibility]:
+    """The plan at ``steps`` steps and its feasibility report, in one program per step count."""
+    def build():
+        def planned(p, spec, theta):
+            pl = plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
+            return pl, feasibility(p, pl)
+        return exported(planned, name="refine.verify_plan", static=(steps,))
+
+    return PROGRAMS.get(("verify", steps), build)(p, spec, theta)
 
 
 def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
@@ -376,8 +383,7 @@ def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT
     Returns:
         ``(plan, feasibility, rollout, max error, RMS error, closed-loop u in U)``.
     """
-    pl = _verify_plan(p, spec, jnp.asarray(theta, float), int(round(float(spec.duration) / dt)))
-    rep = feasibility(p, pl)
+    pl, rep = _verify_plan(p, spec, np.asarray(theta, float), int(round(float(spec.duration) / dt)))
     cl, emax, erms, u_ok = track(p, pl, dt)
     return pl, rep, cl, emax, erms, u_ok
 

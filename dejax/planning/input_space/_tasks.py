@@ -12,7 +12,8 @@ from ... import model, simulate
 from ...model import Array, Params
 from .._common import PlanningError, each_task
 from .._retry import NO_HUMP
-from .._tasks import TaskResult, nearest_equilibrium, track
+from .._endpoints import equilibrium_at
+from .._tasks import TaskResult, track
 from .._zero_dynamics import Plan, feasibility, plan_from_samples
 from ._objective import end_error, end_tolerance
 from ._optimise import InputSpaceResult, _steps, optimise_batch, refit, restarts
@@ -86,8 +87,8 @@ def task_of(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray
         PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
     """
     if profile == "quintic":
-        return make_task(p, nearest_equilibrium(ws_q, ws_stable, a),
-                         nearest_equilibrium(ws_q, ws_stable, b), duration)
+        return make_task(p, equilibrium_at(p, ws_q, ws_stable, a), equilibrium_at(p, ws_q, ws_stable, b),
+                         duration)
     if profile == "sine":
         return sine_task(p, ws_q, ws_u, ws_stable, a, b, center, duration)
     raise PlanningError(f"unknown profile {profile!r}; allowed: quintic, sine")
@@ -101,8 +102,8 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
     Args:
         p: model parameters.
         ws_q, ws_u, ws_stable: the workspace's equilibria, inputs and stability flags.
-        profile: ``"quintic"``: rest to rest between the workspace equilibria nearest to
-            α = a and α = b [rad]; ``"sine"``: follow α = center + a·sin(2π·b·t) (a [rad],
+        profile: ``"quintic"``: rest to rest between the equilibria at α = a and α = b [rad]
+            (``equilibrium_at``); ``"sine"``: follow α = center + a·sin(2π·b·t) (a [rad],
             b [Hz], center [rad]) from the band parametrization's start (``sine_task``).
         duration: T [s].
         cfg: settings; a rest-to-rest task that fails with them is restarted (``restarts``).
