@@ -45,6 +45,40 @@ def test_inputs_stay_in_U_for_any_theta(params, rng):
         assert np.abs(u[0] - [0.1, 0.3]).max() < 1e-15 and np.abs(u[-1] - [0.5, 0.0]).max() < 1e-15
 
 
+def test_inputs_keep_the_headroom_on_both_sides(params, rng):
+    # With u_floor = φ₀ and u_frac = ρ, a sine's input (envelope 1) stays in [φ₀ û, ρ û] for wild
+    # coefficients; a rest-to-rest input still hands over to u_start and u_end exactly and lies
+    # in [φ₀ û, ρ û] on the plateau (0.1 T ≤ t ≤ 0.9 T here). θ = 0 plans ū where it lies inside
+    # the band. The formula is checked against NumPy written here: u = φ₀ û + (ρ − φ₀) û σ(w),
+    # w = logit((ū − φ₀ û)/((ρ − φ₀) û)) + θ φ.
+    cfg = input_space.InputSpaceConfig(u_floor=0.15, u_frac=0.85)
+    lo, hi = cfg.u_floor * params.u_max, cfg.u_frac * params.u_max
+    rest = input_space.Task(jnp.zeros(3), jnp.zeros(3), jnp.array([0.1, 0.3]), jnp.array([0.5, 0.0]),
+                            jnp.array(1.5))
+    sine = rest._replace(kind=jnp.asarray(input_space.TRACK_SINE), u_end=rest.u_start)
+    t = jnp.linspace(0.0, 1.5, 3001)
+    plateau = (np.asarray(t) >= 0.1 * 1.5) & (np.asarray(t) <= 0.9 * 1.5)
+    for _ in range(5):
+        theta = jnp.asarray(rng.normal(0.0, 20.0, (2, cfg.basis)))
+        us = np.asarray(jax.vmap(lambda tk, th=theta: input_space.inputs(params, sine, th, cfg, tk))(t))
+        assert us.min() >= lo * (1 - 1e-12) and us.max() <= hi * (1 + 1e-12)
+        ur = np.asarray(jax.vmap(lambda tk, th=theta: input_space.inputs(params, rest, th, cfg, tk))(t))
+        assert ur.min() >= 0.0 and ur.max() <= params.u_max
+        assert ur[plateau].min() >= lo * (1 - 1e-12) and ur[plateau].max() <= hi * (1 + 1e-12)
+        assert np.abs(ur[0] - [0.1, 0.3]).max() < 1e-15 and np.abs(ur[-1] - [0.5, 0.0]).max() < 1e-15
+    theta = rng.normal(0.0, 1.0, (2, cfg.basis))
+    tk = 0.37
+    centres = np.linspace(0.0, 1.0, cfg.basis)
+    phi = np.exp(-0.5 * ((tk / 1.5 - centres) * (cfg.basis - 1)) ** 2)
+    x = (np.array([0.1, 0.3]) - lo) / (hi - lo)
+    w = np.log(x / (1 - x)) + theta @ phi
+    want = lo + (hi - lo) / (1 + np.exp(-w))
+    got = np.asarray(input_space.inputs(params, sine, jnp.asarray(theta), cfg, tk))
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    zero = np.asarray(input_space.inputs(params, sine, jnp.zeros((2, cfg.basis)), cfg, tk))
+    np.testing.assert_allclose(zero, [0.1, 0.3], rtol=1e-12)
+
+
 def test_rollout_matches_solve_ivp(params, fig4):
     # RK4 with u(t) at every stage against SciPy's DOP853 (rtol 1e-10) on the same u(t):
     # the first 0.8 s of the Fig. 4 crossing (through the snap), < 1e-6 relative in q.
@@ -102,14 +136,20 @@ REPRODUCE_FILE = pathlib.Path(__file__).with_name("reproduce_input_plans.json")
 def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(params, case):
     # The two input-space rows of `dejax reproduce` (tasks, θ and configs as its fig4_input.h5 and
     # fig5_input.h5 store them; copied into tests/reproduce_input_plans.json), re-planned at 1e-4 s:
-    # u in U at every sample; Fig. 4 arrives at q_end at rest (−24.25° → +24.24°); Fig. 5 keeps α
-    # within 0.25° of 24° sin(πt) (0.233° measured); the PFL closed loop (saturation on) tracks each
-    # to < 1e-8 (m, rad; measured 1.9e-10 and 2.2e-9).
+    # u in U at every sample, and inside the planner's band [u_floor û, u_frac û] on the plateau
+    # (the headroom left for feedback); Fig. 4 arrives at q_end at rest (−24.27° → +24.27°); Fig. 5
+    # keeps α within 0.25° of 24° sin(πt) (0.206° measured); the PFL closed loop (saturation on)
+    # tracks each to < 1e-7 (m, rad; measured 4.5e-8 and 1.5e-9).
 
     d = json.loads(REPRODUCE_FILE.read_text())[case]
     task, theta, cfg = input_space.plan_record(d["task"], d["theta"], d["config"])
     pl = input_space.plan(params, task, jnp.asarray(theta), cfg, DT)
     assert bool(planning.feasibility(params, pl).feasible)
+    u, t = np.asarray(pl.u), np.asarray(pl.t) / float(task.duration)
+    plateau = (t >= cfg.ramp) & (t <= 1.0 - cfg.ramp) if case == "fig4" else np.ones(t.shape, bool)
+    assert cfg.u_frac == input_space.ROBUST_U_FRAC
+    assert u[plateau].min() >= (cfg.u_floor - 1e-9) * params.u_max  # u by inverse dynamics: round-off
+    assert u.max() <= (cfg.u_frac + 1e-9) * params.u_max
     a = np.degrees(np.asarray(pl.q[:, 2]))
     if case == "fig4":
         assert a[0] < -24 and a[-1] > 24
@@ -118,7 +158,7 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
         ref = np.degrees(np.asarray(input_space.alpha_reference(task, pl.t)))
         assert a.max() > 23.5 and a.min() < -23.5 and np.abs(a - ref).max() <= cfg.track_tol_deg == 0.25
     _, emax, _, u_ok = planning.track(params, pl, DT)
-    assert emax < 1e-8 and u_ok
+    assert emax < 1e-7 and u_ok
 
 
 def test_loss_gradient_matches_central_differences(params, fig4):
@@ -195,6 +235,20 @@ def test_residuals_are_the_loss_and_the_sine_term(params, fig4):
     assert np.allclose(np.asarray(rs), np.concatenate([np.zeros(len(rs) - len(want) - 6 - reg.size), want, end,
                                                        reg]), rtol=1e-12, atol=1e-12)
     assert abs(float(aux_s.track_deg) - np.degrees(np.abs(np.asarray(ro.q[:, 2]) - ref).max())) < 1e-9
+
+
+def test_sine_success_waits_for_track_stop(params, fig4):
+    # A sine's optimiser success (where it stops) needs max |α − α_ref| ≤ track_stop · track_tol_deg;
+    # the loss itself does not change. With the tolerance set 1 % above the measured error, the
+    # success holds at track_stop = 1 and fails at track_stop = 0.98.
+    task, theta = fig4
+    sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    cfg = input_space.InputSpaceConfig()
+    err = float(input_space.residuals(params, sine, theta, cfg, 800)[1].track_deg)
+    loose = cfg._replace(track_tol_deg=1.01 * err)
+    tight = loose._replace(track_stop=0.98)
+    (l1, a1), (l2, a2) = (input_space.loss(params, sine, theta, c, 800) for c in (loose, tight))
+    assert bool(a1.success) and not bool(a2.success) and float(l1) == float(l2)
 
 
 def test_terminal_term_is_the_scaled_final_state_error(params, fig4):

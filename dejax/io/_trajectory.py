@@ -18,8 +18,9 @@ def _write_path(g, parametrization: str, path) -> dict:
     if parametrization == "input":
         g["input_coefficients"] = np.asarray(path.theta)
         g["input_coefficients"].attrs["basis"] = (
-            "u_i(t) = (1-e) ubar_i + e u_frac u_max sigmoid(logit(ubar_i / (u_frac u_max)) + "
-            "sum_k theta_ik phi_k(t)); dejax.planning.input_space")
+            "u_i(t) = (1-e) ubar_i + e u_max (u_floor + (u_frac - u_floor) sigmoid(logit((ubar_i / u_max - "
+            "u_floor) / (u_frac - u_floor)) + sum_k theta_ik phi_k(t))); u_floor = 0 when the config has none; "
+            "dejax.planning.input_space")
         g["input_coefficients"].attrs["config"] = json.dumps(path.config._asdict())
         g["input_coefficients"].attrs["task"] = json.dumps(
             {k: np.asarray(v).tolist() for k, v in path.task._asdict().items()})

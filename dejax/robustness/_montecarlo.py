@@ -41,9 +41,36 @@ CONTROLLERS = ("tvlqr", "pfl")
 ARRIVAL_TOL = (1e-3, 1e-3, math.radians(1.0))
 REST_TOL = (1e-2, 1e-2, math.radians(10.0))
 REST_WINDOW_S = 0.05
-SINE_TOLERANCES = Tolerances(q=(1e-4, 1e-4, 5e-4), qd=(1e-2, 1e-2, 1e-1))
-"""TVLQR scales for a sine: α held 10 times tighter than at rest (``Tolerances()``), where the
-at-rest test penalises chasing the angle noise; a sine is judged on α at every sample."""
+SINE_TOLERANCES = Tolerances(q=(3e-3, 3e-3, 5e-4), qd=(3e-1, 3e-1, 3e-1), integral=1e-2, input_fraction=0.4)
+"""TVLQR scales for a sine, which is judged on α alone at every sample: α held 10 times tighter
+than at rest (``Tolerances()``, where the at-rest test penalises chasing the angle noise), qx and
+qy 30 times looser, and the integral action so loosely weighted that it is all but off (a swing
+has no static offset to remove, and an integral wound up while the input is clipped throws the
+swing off; ``docs/execution.md``)."""
+
+
+CROSSING_TOLERANCES = Tolerances(q=(1e-3, 1e-3, 5e-3), qd=(1e-1, 1e-1, 5e-1), integral=1e-4)
+"""TVLQR scales for a rest-to-rest move across the straight pose: qx, qy and the velocities 10 times
+looser than ``Tolerances()`` and the integral 50 times, so that the law does not spend the input
+on sub-millimetre offsets of qx, qy (judged at 1 mm) against the bound of a 0 V end pose, where
+it is clipped and its integral winds up (``docs/execution.md``)."""
+
+
+SIDE_TOLERANCES = Tolerances(process_std=(1e-7, 1e-7, 1e-6, 1e-5, 1e-5, 1e-4))
+"""TVLQR scales for a rest-to-rest move on one side: ``Tolerances()`` with the filter's velocity
+process noise 100 times smaller, so that the filter takes the velocity from the model rather than
+from the differenced angle noise; with ``Tolerances()`` the noise-driven velocity estimate kept the
+robot from coming to rest under the default setting (``docs/execution.md``)."""
+
+
+def default_tolerances(goal: Goal, plan: PlanSamples) -> Tolerances:
+    """The TVLQR scales for a task: ``SINE_TOLERANCES`` for a sine, ``CROSSING_TOLERANCES`` for a
+    rest-to-rest plan whose start and end α [rad] lie on opposite sides of the straight pose, and
+    ``SIDE_TOLERANCES`` for any other."""
+    if goal.kind == "sine":
+        return SINE_TOLERANCES
+    a0, a1 = float(np.asarray(plan.q)[0, 2]), float(np.asarray(goal.q_end)[2])
+    return CROSSING_TOLERANCES if a0 * a1 < 0 else SIDE_TOLERANCES
 
 
 class GoalError(ValueError):
@@ -211,8 +238,8 @@ def design_for_task(nominal: Params, plan: PlanSamples, task: dict, *, rate_hz: 
                     setting: RobustnessSetting = DEFAULT_SETTING) -> GainSchedule:
     """The TVLQR gain schedule ``dejax plan --controller tvlqr`` exports for a task.
 
-    A rest-to-rest task gets ``setting.hold_s`` of hold and ``Tolerances()``; a sine no hold and
-    ``SINE_TOLERANCES``. The filter assumes ``setting.noise_std``.
+    A rest-to-rest task gets ``setting.hold_s`` of hold, a sine none; the weights are
+    ``default_tolerances``. The filter assumes ``setting.noise_std``.
 
     Args:
         nominal: the model; plan: the plan; task: its ``task`` attribute.
@@ -225,7 +252,7 @@ def design_for_task(nominal: Params, plan: PlanSamples, task: dict, *, rate_hz: 
     goal = goal_of_task(task, plan)
     rest = goal.kind == "rest"
     return design_tvlqr(nominal, plan, rate_hz=setting.rate_hz if rate_hz is None else rate_hz,
-                        hold_s=setting.hold_s if rest else 0.0, tolerances=Tolerances() if rest else SINE_TOLERANCES,
+                        hold_s=setting.hold_s if rest else 0.0, tolerances=default_tolerances(goal, plan),
                         noise_std=setting.noise_std, plant_dt=setting.plant_dt)
 
 
@@ -263,8 +290,7 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
             ``.sample(key, n) -> Params``, e.g. ``identify.ParameterDistribution``).
         schedule: a TVLQR schedule to use (e.g. read from a file) instead of designing one; it
             must be at ``setting.rate_hz``.
-        tolerances: the TVLQR design scales when one is designed; by default ``Tolerances()`` for a
-            rest-to-rest task and ``SINE_TOLERANCES`` for a sine.
+        tolerances: the TVLQR design scales when one is designed; by default ``default_tolerances``.
         parametrization: the plan's parametrization (``band``, ``paper`` or ``input``; the trajectory
             file's root attribute), for the record: every sine is judged against the request.
         q_end: rest-to-rest target configuration, f64[3] (default: the plan's final one).
@@ -281,7 +307,7 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
     goal = goal_of_task(task, plan, parametrization, q_end)
     hold = setting.hold_s if goal.kind == "rest" else 0.0
     if tolerances is None:
-        tolerances = Tolerances() if goal.kind == "rest" else SINE_TOLERANCES
+        tolerances = default_tolerances(goal, plan)
     ctrl, sched = make_controller(controller, nominal, plan, setting, hold, tolerances)
     if schedule is not None:
         if abs(schedule.rate_hz - setting.rate_hz) > 1e-9 * setting.rate_hz:

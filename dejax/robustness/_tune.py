@@ -33,8 +33,8 @@ from ..simulate._sampled import SampledConfig, SampledTVLQR, sampled_closed_loop
 from ._montecarlo import (
     ARRIVAL_TOL,
     REST_TOL,
-    SINE_TOLERANCES,
     GoalError,
+    default_tolerances,
     equilibrium,
     goal_of_task,
 )
@@ -114,7 +114,7 @@ def tune_feedforward(nominal: model.Params, plan: PlanSamples, task: dict, *, se
     rest = goal.kind == "rest"
     hold = setting.hold_s if rest else 0.0
     if tolerances is None:
-        tolerances = Tolerances() if rest else SINE_TOLERANCES
+        tolerances = default_tolerances(goal, plan)
     sched = design_tvlqr(nominal, plan, rate_hz=setting.rate_hz, hold_s=hold, tolerances=tolerances,
                          noise_std=setting.noise_std, plant_dt=setting.plant_dt)
     rate, n_sub = setting.rate_hz, substeps(setting.rate_hz, setting.plant_dt)

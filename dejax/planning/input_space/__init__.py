@@ -30,7 +30,9 @@ from ._optimise import (
 from ._parametrization import (
     PULL_PEAK,
     REST_TO_REST,
+    ROBUST_U_FRAC,
     SINE_BUMP_SPACING_S,
+    SINE_TRACK_STOP,
     TRACK_SCALE,
     TRACK_SINE,
     InputSpaceConfig,
@@ -58,7 +60,8 @@ from ._tasks import (
 __all__ = [
     "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "LANES", "LM_LANES",
     "RESTART_W_END", "Attempt", "InputSpaceResult", "optimise", "optimise_batch", "refit", "restarts", "stack",
-    "PULL_PEAK", "REST_TO_REST", "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
+    "PULL_PEAK", "REST_TO_REST", "ROBUST_U_FRAC", "SINE_TRACK_STOP",
+    "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout",
     "sine_task", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "task_of",
 ]

@@ -38,7 +38,8 @@ def end_tolerance(cfg: "InputSpaceConfig") -> Array:
 class LossAux(NamedTuple):
     """Diagnostics of one loss evaluation: the terms (``settle`` is the α tracking term of a
     sine), the final-state error, α's total backwards motion [deg], a sine's largest
-    ``|α − α_ref|`` [deg], and success."""
+    ``|α − α_ref|`` [deg], and success (a sine: within ``track_stop · track_tol_deg``, where the
+    optimiser stops)."""
 
     settle: Array
     overshoot: Array
@@ -75,7 +76,7 @@ def residuals(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps:
     back = backwards_deg(r.q[:, 2], sgn)
     arrived_ok = (jnp.all(jnp.abs(end) <= end_tolerance(cfg)) & (jnp.max(over) <= jnp.radians(cfg.overshoot_tol_deg))
                   & (back <= cfg.backwards_tol_deg))
-    tracked_ok = jnp.max(jnp.abs(track)) <= jnp.radians(cfg.track_tol_deg)
+    tracked_ok = jnp.max(jnp.abs(track)) <= jnp.radians(cfg.track_stop * cfg.track_tol_deg)
     ok = jnp.where(rest > 0, arrived_ok, tracked_ok) & jnp.all(jnp.isfinite(res))
     aux = LossAux(jnp.sum(settle_r**2) + jnp.sum(track_r**2), jnp.sum(over_r**2), jnp.sum(mono_r**2), end, back,
                   jnp.degrees(jnp.max(jnp.abs(track))), ok)

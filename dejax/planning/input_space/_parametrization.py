@@ -29,6 +29,12 @@ class InputSpaceConfig(NamedTuple):
         basis: number K of Gaussian bumps per input.
         ramp: envelope ramp at each end, as a fraction of the duration.
         u_frac: ρ, the largest planned input as a fraction of û (margin for feedback).
+        u_floor: φ₀, the smallest planned input as a fraction of û where the envelope is 1 (margin
+            for feedback that pushes down); ``0 ≤ u_floor < u_frac``. The envelope's hand-over
+            to the end poses' static inputs may lie below it.
+        track_stop: a sine's optimisation stops only once ``|α − α_ref| ≤ track_stop ·
+            track_tol_deg`` at every sample (a plan well inside its goal, leaving the tolerance
+            to the feedback); ``goal_met`` still judges ``track_tol_deg``.
         dt: RK4 step [s] inside the loss (the result is re-planned at the closed loop's step).
         settle: final fraction of the duration over which the state must sit at (q_end, 0).
         learning_rate: Adam's step.
@@ -51,6 +57,7 @@ class InputSpaceConfig(NamedTuple):
     basis: int = 16
     ramp: float = 0.1
     u_frac: float = 0.98
+    u_floor: float = 0.0
     dt: float = 5e-4
     settle: float = 0.4
     learning_rate: float = 0.1
@@ -66,6 +73,7 @@ class InputSpaceConfig(NamedTuple):
     overshoot_tol_deg: float = 0.1
     backwards_tol_deg: float = float("inf")
     track_tol_deg: float = 0.25
+    track_stop: float = 1.0
 
 
 REST_TO_REST, TRACK_SINE = 0, 1
@@ -80,20 +88,33 @@ SINE_BUMP_SPACING_S = 1.0 / 12.0
 """Largest spacing of a sine plan's input bumps [s] (``default_config``)."""
 
 
+ROBUST_U_FRAC = 0.85
+"""``default_config``'s largest planned input as a fraction of û: the rest is headroom for the
+feedback of a sampled controller on a mismatched robot (``docs/execution.md``)."""
+
+
+SINE_TRACK_STOP = 0.2
+"""``default_config``'s ``track_stop`` for a sine: its optimisation runs on until α is within a fifth
+of the tolerance (or the steps run out), leaving the rest of the tolerance to the feedback."""
+
+
 def default_config(profile: str, amp: float = 0.0, duration: float = 1.0) -> InputSpaceConfig:
     """The settings ``dejax plan`` and ``dejax reproduce`` use for a profile.
 
-    A rest-to-rest move (``"quintic"``) keeps the defaults. A sine of amplitude ``amp`` [rad]
-    over ``duration`` [s] gets 300 Adam steps of 400, the tolerance
-    ``min(0.25°, 5 % of |amp|)``, and ``max(25, ⌈12 T⌉ + 1)`` bumps: at least 25 (the Fig. 5
-    swing crosses the middle three times), and at most ``SINE_BUMP_SPACING_S`` apart (fewer
-    bumps stall off the sine; ``docs/benchmarks.md``).
+    Both kinds plan with ``u ≤ ROBUST_U_FRAC û`` (headroom for feedback; no floor: the other
+    DEA pushes the other way). A rest-to-rest move (``"quintic"``) keeps the other defaults. A
+    sine of amplitude ``amp`` [rad] over ``duration`` [s] gets 300 Adam steps of 800, the
+    tolerance ``min(0.25°, 5 % of |amp|)``, the stop ``SINE_TRACK_STOP`` and
+    ``max(25, ⌈12 T⌉ + 1)`` bumps: at least 25 (the Fig. 5 swing crosses the middle three
+    times), and at most ``SINE_BUMP_SPACING_S`` apart (fewer bumps stall off the sine;
+    ``docs/benchmarks.md``).
     """
     if profile == "sine":
         basis = max(25, int(np.ceil(duration / SINE_BUMP_SPACING_S - 1e-9)) + 1)
-        return InputSpaceConfig(basis=basis, adam_iter=300, max_iter=400,
-                              track_tol_deg=min(0.25, 0.05 * abs(float(np.degrees(amp)))))
-    return InputSpaceConfig()
+        return InputSpaceConfig(basis=basis, u_frac=ROBUST_U_FRAC, adam_iter=300, max_iter=800,
+                              track_tol_deg=min(0.25, 0.05 * abs(float(np.degrees(amp)))),
+                              track_stop=SINE_TRACK_STOP)
+    return InputSpaceConfig(u_frac=ROBUST_U_FRAC)
 
 
 class Task(NamedTuple):
@@ -203,18 +224,25 @@ def _static_blend(task: Task, cfg: InputSpaceConfig, s: Array) -> Array:
 
 
 def _offset(p: Params, task: Task, cfg: InputSpaceConfig, s: Array) -> Array:
-    """``logit(ū / (ρ û))``: with this offset θ = 0 plans exactly the static blend ū."""
-    x = jnp.clip(_static_blend(task, cfg, s) / (cfg.u_frac * p.u_max), _EPS, 1.0 - _EPS)
+    """``logit((ū/û − φ₀) / (ρ − φ₀))``: with this offset θ = 0 plans exactly the static blend ū
+    where it lies in ``[φ₀ û, ρ û]`` (and the nearer bound elsewhere)."""
+    x = jnp.clip((_static_blend(task, cfg, s) - cfg.u_floor * p.u_max) / ((cfg.u_frac - cfg.u_floor) * p.u_max),
+                 _EPS, 1.0 - _EPS)
     return jnp.log(x) - jnp.log1p(-x)
 
 
 def inputs(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, t: Array) -> Array:
-    """The planned input u(t) [N], f64[2], at a time t [s] (in U for every θ, f64[2, K])."""
+    """The planned input u(t) [N], f64[2], at a time t [s] (in U for every θ, f64[2, K]).
+
+    ``u = (1 − e) ū + e û (φ₀ + (ρ − φ₀) σ(offset + θ φ(s)))``: where the envelope e is 1, u lies in
+    ``[φ₀ û, ρ û]`` (``cfg.u_floor``, ``cfg.u_frac``).
+    """
     s = t / task.duration
     env = _smoothstep(s / cfg.ramp) * _smoothstep((1.0 - s) / cfg.ramp)
     env = jnp.where(task.kind == TRACK_SINE, 1.0, env)  # a swing starts and ends moving: no hand-over
     w = _offset(p, task, cfg, s) + theta @ _basis(cfg, s)
-    return (1.0 - env) * _static_blend(task, cfg, s) + env * cfg.u_frac * p.u_max * jax.nn.sigmoid(w)
+    bounded = cfg.u_floor * p.u_max + (cfg.u_frac - cfg.u_floor) * p.u_max * jax.nn.sigmoid(w)
+    return (1.0 - env) * _static_blend(task, cfg, s) + env * bounded
 
 
 def initial_theta(p: Params, task: Task, cfg: InputSpaceConfig) -> Array:

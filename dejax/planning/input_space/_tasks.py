@@ -147,10 +147,24 @@ def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
     return _solve(p, built, list(cfgs), dt, quiet)
 
 
+END_ROOM = 0.02
+"""How far [fraction of û] ``room_for_ends`` keeps the cap above the end poses' largest static input."""
+
+
+def room_for_ends(p: Params, task: Task, cfg: InputSpaceConfig) -> InputSpaceConfig:
+    """``cfg`` with its cap ``u_frac`` raised, where needed, to ``END_ROOM`` above the largest static
+    input of the task's start and end poses (at most ``InputSpaceConfig().u_frac``): a cap below
+    what an end pose needs to be held makes the task impossible, whatever headroom it buys."""
+    need = float(np.max(np.concatenate([np.asarray(task.u_start), np.asarray(task.u_end)]))) / float(p.u_max)
+    cap = min(max(cfg.u_frac, need + END_ROOM), max(cfg.u_frac, InputSpaceConfig().u_frac))
+    return cfg if cap == cfg.u_frac else cfg._replace(u_frac=cap)
+
+
 def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float,
            quiet: bool) -> list[TaskResult]:
     """Optimise the tasks in groups of one (kind, config, step count), each group through its restart
-    chain, then re-plan each at dt and track it."""
+    chain, then re-plan each at dt and track it. Each config first gets ``room_for_ends``."""
+    cfgs = [room_for_ends(p, t, c) for t, c in zip(tasks, cfgs)]
     groups: dict = {}
     for i, (t, c) in enumerate(zip(tasks, cfgs)):
         groups.setdefault((int(t.kind), c, _steps(float(t.duration), c.dt)), []).append(i)
