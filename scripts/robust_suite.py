@@ -21,9 +21,9 @@ import pathlib
 import time
 
 import numpy as np
+from bench_refine import suite
 
 import dejax
-from bench_refine import suite
 from dejax import control, robustness
 
 SUITE_SEED = 20261215
@@ -73,9 +73,9 @@ def main():
         print(f"{row[0]:13s} {task.label:46s} {r.planner:6s} plan {r.success!s:5s} "
               + (f"TVLQR default {entry['tvlqr_default']:6.1%} nominal {entry['tvlqr_nominal']:6.1%}"
                  if r.success else r.goal), flush=True)
-    lines = [f"dejax robust_suite: the {len(rows)} one-side tasks of bench_refine's suite, planned by dejax.plan "
-             f"(auto), TVLQR at robustness.DEFAULT_SETTING with {args.samples} samples, and on the nominal "
-             f"plant without noise (4 samples)",
+    lines = [(f"dejax robust_suite: the {len(rows)} one-side tasks of bench_refine's suite, planned by dejax.plan "
+              f"(auto), TVLQR at robustness.DEFAULT_SETTING with {args.samples} samples, and on the nominal "
+              f"plant without noise (4 samples)"),
              f"{'class':13s} {'task':46s} {'planner':7s} {'plan ok':7s} {'TVLQR default':>13s} {'nominal':>8s}"]
     for e in rows:
         rates = (f"{e['tvlqr_default']:>13.1%} {e['tvlqr_nominal']:>8.1%}" if e["plan_success"] else f"{'-':>13s} {'-':>8s}")

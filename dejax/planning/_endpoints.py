@@ -101,11 +101,14 @@ def _check(p: Params, q: Array) -> tuple[Array, Array]:
     return u, jnp.linalg.norm(model.static_residual(p, q, u)) / model.force_scale(p, q)
 
 
-_solve_free = exported(lambda p, a, q: (lambda q1: (q1, *_check(p, q1)))(_on_slice(p, a, q)), name="endpoints.free")
-_solve_qx = exported(lambda p, qy, a, x: (lambda q1: (q1, *_check(p, q1)))(_qx_on_slice(p, qy, a, x)),
-                     name="endpoints.qx")
-_solve_bound = exported(lambda p, a, q, i, b: (lambda q1: (q1, *_check(p, q1)))(_on_slice_at_bound(p, a, q, i, b)),
-                        name="endpoints.bound")
+def _checked(p: Params, q: Array) -> tuple[Array, Array, Array]:
+    """``(q, static input, relative static residual)`` of a solved point."""
+    return (q, *_check(p, q))
+
+
+_solve_free = exported(lambda p, a, q: _checked(p, _on_slice(p, a, q)), name="endpoints.free")
+_solve_qx = exported(lambda p, qy, a, x: _checked(p, _qx_on_slice(p, qy, a, x)), name="endpoints.qx")
+_solve_bound = exported(lambda p, a, q, i, b: _checked(p, _on_slice_at_bound(p, a, q, i, b)), name="endpoints.bound")
 
 
 def _in_u(p: Params, u: np.ndarray) -> bool:

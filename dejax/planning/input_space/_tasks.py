@@ -11,8 +11,8 @@ import numpy as np
 from ... import model, simulate
 from ...model import Array, Params
 from .._common import PlanningError, each_task
-from .._retry import NO_HUMP
 from .._endpoints import equilibrium_at
+from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Plan, feasibility, plan_from_samples
 from ._objective import end_error, end_tolerance
