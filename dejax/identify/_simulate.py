@@ -163,13 +163,7 @@ def implicit_equilibrium(p: Params, q_star: Array, u: Array) -> Array:
 def equilibrium(p: Params, q_guess: Array, u: Array, iterations: int = EQUILIBRIUM_ITERATIONS) -> Array:
     """The equilibrium under a constant input nearest a guess, differentiable in ``p`` and ``u``.
 
-    ``newton_equilibrium`` then ``implicit_equilibrium``.
-
-    Args:
-        p: model parameters.
-        q_guess: starting configuration, f64[3].
-        u: the held input [N], f64[2].
-        iterations: the number of Newton steps.
+    ``newton_equilibrium`` (same arguments) then ``implicit_equilibrium``.
 
     Returns:
         The configuration f64[3] (check ``static_residual`` for convergence).

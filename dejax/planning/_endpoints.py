@@ -95,15 +95,10 @@ def _qx_on_slice(p: Params, qy: Array, alpha: Array, qx_guess: Array) -> Array:
     return jnp.stack([x, qy, alpha])
 
 
-def _check(p: Params, q: Array) -> tuple[Array, Array]:
-    """The static input of q [N] and its relative static residual."""
-    u = model.static_input(p, q)
-    return u, jnp.linalg.norm(model.static_residual(p, q, u)) / model.force_scale(p, q)
-
-
 def _checked(p: Params, q: Array) -> tuple[Array, Array, Array]:
-    """``(q, static input, relative static residual)`` of a solved point."""
-    return (q, *_check(p, q))
+    """``(q, static input [N], relative static residual)`` of a solved point."""
+    u = model.static_input(p, q)
+    return q, u, jnp.linalg.norm(model.static_residual(p, q, u)) / model.force_scale(p, q)
 
 
 _solve_free = exported(lambda p, a, q: _checked(p, _on_slice(p, a, q)), name="endpoints.free")
@@ -111,9 +106,13 @@ _solve_qx = exported(lambda p, qy, a, x: _checked(p, _qx_on_slice(p, qy, a, x)),
 _solve_bound = exported(lambda p, a, q, i, b: _checked(p, _on_slice_at_bound(p, a, q, i, b)), name="endpoints.bound")
 
 
-def _in_u(p: Params, u: np.ndarray) -> bool:
+def _accepted(p: Params, solved) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(q, u, ok)`` of a ``_checked`` result: ok when q is finite, its relative static residual is at
+    most ``STATIC_TOL`` and its input lies in U (to 1e-12 û)."""
+    q, u, res = (np.asarray(v) for v in solved)
     slack = 1e-12 * float(p.u_max)
-    return bool(np.all(u >= -slack) and np.all(u <= float(p.u_max) + slack))
+    in_u = bool(np.all(u >= -slack) and np.all(u <= float(p.u_max) + slack))
+    return q, u, bool(np.isfinite(q).all() and res <= STATIC_TOL and in_u)
 
 
 def equilibrium_at(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha: float, *,
@@ -141,16 +140,15 @@ def equilibrium_at(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha: fl
     """
     guess = nearest_equilibrium(ws_q, ws_stable, alpha, tol_deg, near_qx)
     a = jnp.asarray(alpha, float)
-    q, u, res = (np.asarray(v) for v in _solve_free(p, a, jnp.asarray(guess)))
-    if np.isfinite(q).all() and res <= STATIC_TOL and _in_u(p, u):
+    q, u, ok = _accepted(p, _solve_free(p, a, jnp.asarray(guess)))
+    if ok:
         return q
     if np.isfinite(u).all():
         # Walk along the slice to the bound that the nearest point's input crossed.
         i = int(np.argmax(np.maximum(-u, u - float(p.u_max))))
         bound = 0.0 if u[i] < 0 else float(p.u_max)
-        q, u, res = (np.asarray(v) for v in _solve_bound(p, a, jnp.asarray(guess), jnp.asarray(i),
-                                                          jnp.asarray(bound)))
-        if np.isfinite(q).all() and res <= STATIC_TOL and _in_u(p, u):
+        q, u, ok = _accepted(p, _solve_bound(p, a, jnp.asarray(guess), jnp.asarray(i), jnp.asarray(bound)))
+        if ok:
             return q
     lo, hi = np.degrees(ws_q[:, 2].min()), np.degrees(ws_q[:, 2].max())
     raise PlanningError(f"no equilibrium with u in U found at alpha={np.degrees(alpha):.3f} deg near the workspace's "
@@ -165,9 +163,9 @@ def equilibrium_with(p: Params, qy: float, alpha: float, qx_guess: float) -> np.
     Raises:
         PlanningError: when no equilibrium with u in U is found there.
     """
-    q, u, res = (np.asarray(v) for v in _solve_qx(p, jnp.asarray(qy, float), jnp.asarray(alpha, float),
-                                                   jnp.asarray(qx_guess, float)))
-    if np.isfinite(q).all() and res <= STATIC_TOL and _in_u(p, u):
+    q, u, ok = _accepted(p, _solve_qx(p, jnp.asarray(qy, float), jnp.asarray(alpha, float),
+                                      jnp.asarray(qx_guess, float)))
+    if ok:
         return q
     raise PlanningError(f"no equilibrium with u in U at qy={qy * 1e3:.4f} mm, alpha={np.degrees(alpha):.3f} deg "
                         f"near qx={qx_guess * 1e3:.4f} mm (static input {np.round(u, 4).tolist()} N)")
