@@ -40,6 +40,8 @@ from dejax.planning import refinement
 from dejax._optimise import lanes as _lanes
 
 TRACK_TOL = 1e-4
+CAP_S = 60.0  # time-to-success: a method that does not succeed counts as this [s]
+CLASS_TARGET = 0.95  # success per class
 RETRY_MAX_ITER = 50  # the CLI default of --method random
 DURATIONS = (0.5, 1.0, 2.0, 3.0)
 
@@ -64,6 +66,24 @@ def suite(ws, rng):
                           float(rng.choice(DURATIONS)), center))
     for amp, f, T in ((20.0, 0.5, 1.0), (24.0, 1.0, 1.0), (22.0, 0.25, 3.0)):
         tasks.append(("cross sine", "sine", amp, f, T, 0.0))
+    return tasks + harder(left, right, np.random.default_rng(20261218))
+
+
+def harder(left, right, rng):
+    """Ten more one-side tasks of the kinds whose hump-free plan tends to leave U (drawn from their
+    own seed, so the first 32 tasks stay those of ``suite``'s seed): wide 0.5 s moves from the
+    side's end stops, and 2 Hz sines."""
+    tasks = []
+    for side in (left, right):
+        lo, hi = np.sort(np.abs(side))[[0, -1]]
+        outer = float(side[np.argmax(np.abs(side))])  # the pose farthest from the middle
+        inner = side[np.abs(side) - lo < 0.35 * (hi - lo)]  # the inner third of the side
+        tasks.append(("side quintic", "quintic", outer, float(rng.choice(inner)), 0.5, 0.0))
+        tasks.append(("side quintic", "quintic", float(rng.choice(inner)), outer, 0.5, 0.0))
+    for side, sign in ((left, -1), (right, 1)):
+        for _ in range(3):
+            tasks.append(("side sine", "sine", float(rng.choice([4.0, 6.0, 8.0])), 2.0,
+                          float(rng.choice(DURATIONS[:3])), sign * float(rng.uniform(11.0, 17.0))))
     return tasks
 
 
@@ -408,6 +428,38 @@ def recheck_phase(p, ws, cfg, out):
     print(f"wrote {out}_recheck.txt")
 
 
+def restated(rows, classes):
+    """The targets as stated in terms of the task's own goal: the gradient method's success per class
+    against ``CLASS_TARGET``; and, on the tasks whose hump-free plan fails (neither retry succeeds at
+    its iteration 0) but some method succeeds, each method's median time-to-success (a method that
+    does not succeed counts as ``CAP_S``) and the share it solves within ``CAP_S``, over all such
+    tasks and over the one-side ones."""
+    lines = [f"gradient success per class (target >= {CLASS_TARGET:.0%}): " + "; ".join(
+        f"{c} {sum(r['gradient_ok'] for r in rows if r['class'] == c)}/{sum(r['class'] == c for r in rows)} "
+        f"({sum(r['gradient_ok'] for r in rows if r['class'] == c) / sum(r['class'] == c for r in rows):.0%}"
+        f"{'' if sum(r['gradient_ok'] for r in rows if r['class'] == c) >= CLASS_TARGET * sum(r['class'] == c for r in rows) else ', missed'})"
+        for c in classes)]
+
+    def hump_free(r):
+        return (r["random_ok"] and r["random_iter"] == 0) or (r["paper_ok"] and r["paper_iter"] == 0)
+
+    hard = [r for r in rows if not hump_free(r) and any(r[f"{m}_ok"] for m in ("random", "paper", "gradient"))]
+    for label, sub in (("all", hard), ("one side", [r for r in hard if r["class"].startswith("side")])):
+        if not sub:
+            lines.append(f"tasks whose hump-free plan fails and some method solves ({label}): none")
+            continue
+        tts = {m: [r[f"{m}_s"] if r[f"{m}_ok"] else CAP_S for r in sub] for m in ("random", "paper", "gradient")}
+        med = {m: float(np.median(v)) for m, v in tts.items()}
+        within = {m: sum(r[f"{m}_ok"] and r[f"{m}_s"] <= CAP_S for r in sub) for m in tts}
+        lines.append(f"tasks whose hump-free plan fails and some method solves ({label}): {len(sub)}; median "
+                     f"time-to-success (no success = {CAP_S:g} s) random {med['random']:.2f} s, paper "
+                     f"{med['paper']:.2f} s, gradient {med['gradient']:.2f} s; retry / gradient "
+                     f"{med['random'] / med['gradient']:.1f}x (random), {med['paper'] / med['gradient']:.1f}x "
+                     f"(paper; target >= 5x); solved within {CAP_S:g} s: random {within['random']}/{len(sub)}, "
+                     f"paper {within['paper']}/{len(sub)}, gradient {within['gradient']}/{len(sub)}")
+    return lines
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", help="workspace file (default: build the 200 x 200 x 400 one)")
@@ -495,6 +547,7 @@ def main():
             lines.append(f"tasks {m} and gradient both solve: {len(both)} (of them {m} at iteration 0: "
                          f"{sum(r[f'{m}_iter'] == 0 for r in both)}); median time-to-feasible {m} {tm_:.3f} s, "
                          f"gradient {tg:.3f} s, ratio {tm_ / tg:.2f}")
+    lines += restated(rows, classes)
     lines.append(f"solvable by some method: {len(solvable)}; gradient success on them "
                  f"{sum(r['gradient_ok'] for r in solvable)}/{len(solvable)}")
     lines.append(f"no method feasible ({len(unsolvable)}, counted apart):")

@@ -79,6 +79,20 @@ def test_inputs_keep_the_headroom_on_both_sides(params, rng):
     np.testing.assert_allclose(zero, [0.1, 0.3], rtol=1e-12)
 
 
+@pytest.mark.parametrize(("need", "cap"), [(0.5, 0.85), (0.9703, 0.9903), (0.995, 1.0)])
+def test_room_for_ends_raises_the_cap_above_the_end_poses_but_never_above_u_max(params, need, cap):
+    # An end pose that needs u_i = need·û gets the cap need + END_ROOM (at most û); one that needs
+    # less than the cap keeps the config unchanged. The middle row is the refinement suite's cross
+    # quintic -17.86 -> 21.81 deg, whose end needs 0.970 û: below 0.99 û it does not arrive.
+    task = input_space.Task(jnp.zeros(3), jnp.zeros(3), jnp.array([0.1, 0.2]) * params.u_max,
+                            jnp.array([need, 0.3]) * params.u_max, jnp.array(2.0))
+    cfg = input_space.default_config("quintic")
+    out = input_space.room_for_ends(params, task, cfg)
+    assert out.u_frac == pytest.approx(cap, abs=1e-12)
+    assert out._replace(u_frac=cfg.u_frac) == cfg
+    assert (out is cfg) == (need + input_space.END_ROOM <= cfg.u_frac)
+
+
 def test_rollout_matches_solve_ivp(params, fig4):
     # RK4 with u(t) at every stage against SciPy's DOP853 (rtol 1e-10) on the same u(t):
     # the first 0.8 s of the Fig. 4 crossing (through the snap), < 1e-6 relative in q.

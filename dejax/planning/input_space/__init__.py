@@ -47,6 +47,7 @@ from ._parametrization import (
     sine_task,
 )
 from ._tasks import (
+    END_ROOM,
     InputPath,
     arrived,
     goal_met,
@@ -54,6 +55,7 @@ from ._tasks import (
     input_task,
     plan,
     plan_record,
+    room_for_ends,
     task_of,
 )
 
@@ -63,5 +65,6 @@ __all__ = [
     "PULL_PEAK", "REST_TO_REST", "ROBUST_U_FRAC", "SINE_TRACK_STOP",
     "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout",
-    "sine_task", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "task_of",
+    "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
+    "task_of",
 ]

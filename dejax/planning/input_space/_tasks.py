@@ -153,10 +153,11 @@ END_ROOM = 0.02
 
 def room_for_ends(p: Params, task: Task, cfg: InputSpaceConfig) -> InputSpaceConfig:
     """``cfg`` with its cap ``u_frac`` raised, where needed, to ``END_ROOM`` above the largest static
-    input of the task's start and end poses (at most ``InputSpaceConfig().u_frac``): a cap below
-    what an end pose needs to be held makes the task impossible, whatever headroom it buys."""
+    input of the task's start and end poses, at most to û itself (``u_frac = 1``): a cap below what
+    an end pose needs to be held makes the task impossible, and one barely above it leaves the
+    planner no room to bring the robot to rest there, whatever headroom either buys elsewhere."""
     need = float(np.max(np.concatenate([np.asarray(task.u_start), np.asarray(task.u_end)]))) / float(p.u_max)
-    cap = min(max(cfg.u_frac, need + END_ROOM), max(cfg.u_frac, InputSpaceConfig().u_frac))
+    cap = max(cfg.u_frac, min(need + END_ROOM, 1.0))
     return cfg if cap == cfg.u_frac else cfg._replace(u_frac=cap)
 
 
