@@ -12,6 +12,7 @@ import optax
 
 from ..._optimise import lanes as _lanes
 from ..._optimise import lm as _lm
+from ..._optimise.exported import exported
 from ..._optimise.programs import Programs
 from ..._progress import Progress
 from ...model import Array, Params
@@ -48,7 +49,8 @@ The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and, past 4, 
 def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
     """Jitted and vmapped over tasks (leading axis: task): ``(θ, opt state, task) ↦ (θ', state', loss,
     aux)`` (an Adam step), ``(θ, task) ↦ (residuals, aux)`` and ``(θ, task) ↦ (∂residuals/∂θ,
-    (residuals, aux))``; cached per (config, steps)."""
+    (residuals, aux))``; cached per (config, steps) in the process, and between processes as
+    exported programs (``dejax._optimise.exported``)."""
     def build():
         opt = optax.adam(cfg.learning_rate)
 
@@ -65,10 +67,12 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
             r, aux = res(theta, task, pp)
             return r, (r, aux)
 
-        def batched(f, n):  # vmapped over every argument but the parameters
-            return jax.jit(jax.vmap(f, in_axes=(0,) * n + (None,)))
+        def batched(f, n, name):  # vmapped over every argument but the parameters; kept between runs
+            return exported(jax.vmap(f, in_axes=(0,) * n + (None,)), name=f"input_space.{name}",
+                            static=(cfg, steps))
 
-        return opt, batched(step, 3), batched(res, 2), batched(jax.jacfwd(with_res, has_aux=True), 2)
+        return (opt, batched(step, 3, "step"), batched(res, 2, "residuals"),
+                batched(jax.jacfwd(with_res, has_aux=True), 2, "jacobian"))
 
     opt, vstep, vres, vjac = PROGRAMS.get((cfg, steps), build)  # new names: with_res must keep calling the unbatched res
     return (opt, lambda theta, state, tasks: vstep(theta, state, tasks, p),

@@ -9,14 +9,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import model, simulate
+from ..._optimise.exported import exported
 from ...model import Array, Params
 from .._common import PlanningError, each_task
 from .._endpoints import equilibrium_at
 from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
-from .._zero_dynamics import Plan, feasibility, plan_from_samples
+from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
 from ._objective import end_error, end_tolerance
-from ._optimise import InputSpaceResult, _steps, optimise_batch, refit, restarts
+from ._optimise import PROGRAMS, InputSpaceResult, _steps, optimise_batch, refit, restarts
 from ._parametrization import (
     TRACK_SINE,
     InputSpaceConfig,
@@ -31,9 +32,23 @@ from ._parametrization import (
 def plan(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig = InputSpaceConfig(),
          dt: float = simulate.DEFAULT_DT) -> Plan:
     """The plan of an input profile: the rollout at step dt, with q̈ from eq. (1) and u by inverse dynamics."""
-    r = rollout(p, task, jnp.asarray(theta), cfg, _steps(float(task.duration), dt))
-    qdd = jax.vmap(lambda q, qd, u: model.forward_dynamics(p, q, qd, u))(r.q, r.qd, r.u)
-    return plan_from_samples(p, r.t, r.q, r.qd, qdd)
+    return _verified(p, task, theta, cfg, dt)[0]
+
+
+def _verified(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, dt: float) -> tuple[Plan, Feasibility]:
+    """``plan`` and its feasibility report, in one program per (config, step count), kept between
+    runs (``dejax._optimise.exported``)."""
+    steps = _steps(float(task.duration), dt)
+
+    def build():
+        def planned(p, task, theta):
+            r = rollout(p, task, theta, cfg, steps)
+            qdd = jax.vmap(lambda q, qd, u: model.forward_dynamics(p, q, qd, u))(r.q, r.qd, r.u)
+            pl = plan_from_samples(p, r.t, r.q, r.qd, qdd)
+            return pl, feasibility(p, pl)
+        return exported(planned, name="input_space.plan", static=(cfg, steps))
+
+    return PROGRAMS.get(("plan", cfg, steps), build)(p, task, jnp.asarray(theta, float))
 
 
 def plan_record(task: dict, theta, config: dict) -> tuple[Task, np.ndarray, InputSpaceConfig]:
@@ -193,8 +208,7 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
 def _input_result(p: Params, task: Task, res: InputSpaceResult, cfg: InputSpaceConfig, iterations: int,
                   wall_s: float, dt: float) -> TaskResult:
     """The ``TaskResult`` of an optimised task: re-planned at dt, checked and tracked."""
-    pl = plan(p, task, res.theta, cfg, dt)
-    rep = feasibility(p, pl)
+    pl, rep = _verified(p, task, res.theta, cfg, dt)
     cl, emax, erms, u_ok = track(p, pl, dt)
     end = np.asarray(end_error(task, pl.q[-1], pl.qd[-1]))
     track_deg = (float(np.degrees(np.abs(np.asarray(pl.q[:, 2] - alpha_reference(task, pl.t))).max()))
