@@ -35,7 +35,8 @@ def input_space_note(r) -> str:
         extra = (f"; final error dq = {np.asarray(path.end_error[:3]).round(7).tolist()} (m, m, rad), "
                  f"dq/dt = {np.asarray(path.end_error[3:]).round(6).tolist()} against "
                  f"{list(path.config.end_tol_q)} and {list(path.config.end_tol_v)}")
-    return f"u in U by construction, tracked to {r.tracking_max:.1e}; {note}{extra}"
+    start = "" if path.guess == input_space.FIRST_GUESS else f"; started from the {path.guess}"
+    return f"u in U by construction, tracked to {r.tracking_max:.1e}; {note}{extra}{start}"
 
 
 def counts_line(c: dict) -> str:

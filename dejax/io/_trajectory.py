@@ -24,7 +24,7 @@ def _write_path(g, parametrization: str, path) -> dict:
         g["input_coefficients"].attrs["config"] = json.dumps(path.config._asdict())
         g["input_coefficients"].attrs["task"] = json.dumps(
             {k: np.asarray(v).tolist() for k, v in path.task._asdict().items()})
-        info = {"end_error": [float(x) for x in path.end_error]}
+        info = {"end_error": [float(x) for x in path.end_error], "first_guess": str(path.guess)}
         if np.isfinite(path.track_deg):
             info["alpha_track_error_deg"] = float(path.track_deg)
         return info

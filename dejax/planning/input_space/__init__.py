@@ -3,8 +3,9 @@
 See ``docs/algorithms.md`` ("The input-space planner") for the method. The
 modules: ``_parametrization`` (tasks, settings, the inputs ``u(θ, t) ∈ U`` and
 the rollout), ``_objective`` (residuals and loss), ``_optimise`` (batched Adam
-and Levenberg–Marquardt, restarts) and ``_tasks`` (workspace requests to
-planned, checked and tracked results).
+and Levenberg–Marquardt, restarts), ``_library`` (the shipped solved crossings,
+first guesses) and ``_tasks`` (workspace requests to planned, checked and
+tracked results).
 """
 
 from ._objective import (
@@ -14,6 +15,19 @@ from ._objective import (
     end_tolerance,
     loss,
     residuals,
+)
+from ._library import (
+    DURATION_RATIO,
+    LIBRARY_FILE,
+    LIBRARY_ITER,
+    MAX_DISTANCE_DEG,
+    Crossing,
+    Guess,
+    library_config,
+    nearest,
+    read_library,
+    warm_start,
+    write_library,
 )
 from ._optimise import (
     LANES,
@@ -48,6 +62,7 @@ from ._parametrization import (
 )
 from ._tasks import (
     END_ROOM,
+    FIRST_GUESS,
     InputPath,
     arrived,
     goal_met,
@@ -66,5 +81,7 @@ __all__ = [
     "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout",
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
-    "task_of",
+    "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "Crossing", "Guess", "FIRST_GUESS",
+    "library_config",
+    "nearest", "read_library", "warm_start", "write_library",
 ]

@@ -74,6 +74,7 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
         return (opt, batched(step, 3, "step"), batched(res, 2, "residuals"),
                 batched(jax.jacfwd(with_res, has_aux=True), 2, "jacobian"))
 
+    cfg = cfg._replace(adam_iter=0, max_iter=0, restarts=False)  # the loop's settings, not the programs'
     opt, vstep, vres, vjac = PROGRAMS.get((cfg, steps), build)  # new names: with_res must keep calling the unbatched res
     return (opt, lambda theta, state, tasks: vstep(theta, state, tasks, p),
             lambda theta, tasks: vres(theta, tasks, p), lambda theta, tasks: vjac(theta, tasks, p))

@@ -16,8 +16,16 @@ from .._endpoints import equilibrium_at
 from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
+from ._library import library_config, warm_start
 from ._objective import end_error, end_tolerance
-from ._optimise import PROGRAMS, InputSpaceResult, _steps, optimise_batch, refit, restarts
+from ._optimise import (
+    PROGRAMS,
+    InputSpaceResult,
+    _steps,
+    optimise_batch,
+    refit,
+    restarts,
+)
 from ._parametrization import (
     TRACK_SINE,
     InputSpaceConfig,
@@ -67,16 +75,22 @@ def plan_record(task: dict, theta, config: dict) -> tuple[Task, np.ndarray, Inpu
     return t._replace(kind=jnp.asarray(int(task["kind"]))), np.asarray(theta, float), InputSpaceConfig(**cfg)
 
 
+FIRST_GUESS = "first guess"
+"""``InputPath.guess`` of a plan optimised from ``initial_theta`` (with its restarts)."""
+
+
 class InputPath(NamedTuple):
     """What the ``input`` parametrization stores as its path: the coefficients, the task and
     how close the plan came to its goal: ``end_error`` (f64[6]) and, for a sine, ``track_deg``, the
-    largest ``|α − α_ref|`` [deg] (NaN rest to rest)."""
+    largest ``|α − α_ref|`` [deg] (NaN rest to rest); ``guess`` says where the optimisation that
+    succeeded started (``FIRST_GUESS``, or the library entry's ``Guess.label``)."""
 
     theta: np.ndarray
     task: Task
     config: InputSpaceConfig
     end_error: np.ndarray
     track_deg: float
+    guess: str = FIRST_GUESS
 
 
 def arrived(end_err: Array, cfg: InputSpaceConfig) -> bool:
@@ -111,7 +125,7 @@ def task_of(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray
 
 def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, profile: str, a: float,
                b: float, duration: float, center: float = 0.0, cfg: InputSpaceConfig = InputSpaceConfig(),
-               dt: float = simulate.DEFAULT_DT, quiet: bool = True) -> TaskResult:
+               dt: float = simulate.DEFAULT_DT, quiet: bool = True, library: tuple | None = None) -> TaskResult:
     """Plan a move in input space, then track it with PFL.
 
     Args:
@@ -124,6 +138,9 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
         cfg: settings; a rest-to-rest task that fails with them is restarted (``restarts``).
         dt: step of the final plan and closed loop [s].
         quiet: no progress bar.
+        library: solved crossings to start a rest-to-rest task from (``warm_start``): None = the
+            shipped library, ``()`` = none (every task from the first guess), or a user's own
+            (``read_library``).
 
     Returns:
         A ``TaskResult`` with ``parametrization = "input"``; ``path`` is an ``InputPath``
@@ -134,17 +151,17 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
         PlanningError: for a bad profile, duration or frequency, or ends outside the workspace.
     """
     task = task_of(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
-    return _solve(p, [task], [cfg], dt, quiet)[0]
+    return _solve(p, [task], [cfg], dt, quiet, library)[0]
 
 
 def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray, tasks: list[tuple],
                 cfgs: list[InputSpaceConfig], dt: float = simulate.DEFAULT_DT, quiet: bool = True,
-                numbers: list[int] | None = None) -> list[TaskResult]:
+                numbers: list[int] | None = None, library: tuple | None = None) -> list[TaskResult]:
     """``input_task`` for many tasks: the tasks of one kind, config and step count are optimised together
     (``optimise_batch``), restarts included.
 
     Args:
-        p, ws_q, ws_u, ws_stable, dt, quiet: as ``input_task``.
+        p, ws_q, ws_u, ws_stable, dt, quiet, library: as ``input_task``.
         tasks: ``(profile, a, b, duration, center)`` per task, as ``input_task``'s arguments.
         cfgs: the settings of each task.
         numbers: each task's number in error messages (default 0, 1, …; a caller planning part of
@@ -159,7 +176,7 @@ def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
             task before anything runs).
     """
     built = each_task(lambda *task: task_of(p, ws_q, ws_u, ws_stable, *task), tasks, numbers)
-    return _solve(p, built, list(cfgs), dt, quiet)
+    return _solve(p, built, list(cfgs), dt, quiet, library)
 
 
 END_ROOM = 0.02
@@ -177,19 +194,34 @@ def room_for_ends(p: Params, task: Task, cfg: InputSpaceConfig) -> InputSpaceCon
 
 
 def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float,
-           quiet: bool) -> list[TaskResult]:
+           quiet: bool, library: tuple | None = None) -> list[TaskResult]:
     """Optimise the tasks in groups of one (kind, config, step count), each group through its restart
-    chain, then re-plan each at dt and track it. Each config first gets ``room_for_ends``."""
+    chain, then re-plan each at dt and track it. Each config first gets ``room_for_ends``; a task
+    near a solved crossing of the shipped library (``warm_start``) is first tried from it
+    (``library_config``), and goes on to the chain only if that try fails."""
     cfgs = [room_for_ends(p, t, c) for t, c in zip(tasks, cfgs)]
     groups: dict = {}
     for i, (t, c) in enumerate(zip(tasks, cfgs)):
         groups.setdefault((int(t.kind), c, _steps(float(t.duration), c.dt)), []).append(i)
     chosen: list = [None] * len(tasks)
+    labels = [FIRST_GUESS] * len(tasks)
     iterations, wall = np.zeros(len(tasks), int), np.zeros(len(tasks))
     for (_, cfg, _), members in groups.items():
         pending, attempts = members, restarts(tasks[members[0]], cfg)
+        guesses = {i: g for i in members if (g := warm_start(tasks[i], cfg, library)) is not None}
+        if guesses:  # first, Levenberg–Marquardt from the library's nearest solved crossing
+            ks, c = list(guesses), library_config(cfg)
+            out = optimise_batch(p, [tasks[i] for i in ks], c, np.stack([guesses[i].theta for i in ks]),
+                                 quiet=quiet)
+            for i, r in zip(ks, out):
+                iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+                if r.success:
+                    chosen[i], labels[i] = (r, c), guesses[i].label
+            pending = [i for i in members if chosen[i] is None]
         final: list[dict] = []  # per try: task → its final θ
         for n, (c, warm) in enumerate(attempts):
+            if not pending:
+                break
             theta0 = None if warm is None else np.stack([refit(final[warm][i], attempts[warm].config, c)
                                                          for i in pending])
             out = optimise_batch(p, [tasks[i] for i in pending], c, theta0, quiet=quiet)
@@ -201,12 +233,12 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
             pending = [i for i, r in zip(pending, out) if not r.success]
             if not pending:
                 break
-    return [_input_result(p, t, res, c, int(n), float(w), dt)
-            for t, (res, c), n, w in zip(tasks, chosen, iterations, wall)]
+    return [_input_result(p, t, res, c, int(n), float(w), dt, g)
+            for t, (res, c), n, w, g in zip(tasks, chosen, iterations, wall, labels)]
 
 
 def _input_result(p: Params, task: Task, res: InputSpaceResult, cfg: InputSpaceConfig, iterations: int,
-                  wall_s: float, dt: float) -> TaskResult:
+                  wall_s: float, dt: float, guess: str = FIRST_GUESS) -> TaskResult:
     """The ``TaskResult`` of an optimised task: re-planned at dt, checked and tracked."""
     pl, rep = _verified(p, task, res.theta, cfg, dt)
     cl, emax, erms, u_ok = track(p, pl, dt)
@@ -214,4 +246,4 @@ def _input_result(p: Params, task: Task, res: InputSpaceResult, cfg: InputSpaceC
     track_deg = (float(np.degrees(np.abs(np.asarray(pl.q[:, 2] - alpha_reference(task, pl.t))).max()))
                  if int(task.kind) == TRACK_SINE else float("nan"))
     return TaskResult(pl, rep, NO_HUMP, iterations, wall_s, "input",
-                               InputPath(res.theta, task, cfg, end, track_deg), cl, emax, erms, u_ok, res.history)
+                               InputPath(res.theta, task, cfg, end, track_deg, guess), cl, emax, erms, u_ok, res.history)

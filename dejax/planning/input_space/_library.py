@@ -1,0 +1,178 @@
+"""A shipped library of solved crossings: first guesses for the input-space planner.
+
+The input plan θ of a rest-to-rest move (the bump coefficients of ``inputs``, relative to the
+logit of the static blend) changes smoothly with the end poses and the duration, so a solved
+neighbour is a far better first guess than ``initial_theta``: Levenberg–Marquardt from it needs
+a fraction of the steps, and starts inside the basin the cold start has to find first.
+
+The entries live in ``crossings.json`` beside this module, written by
+``scripts/build_crossing_library.py``; each is a verified plan of the default robot. The robot
+is mirror-symmetric (``qx → −qx``, ``α → −α`` with the two DEAs swapped leaves eq. (1)
+unchanged), so an entry from α_a to α_b also serves the move from −α_a to −α_b, with θ's rows
+swapped. A guess is only a start: the planner's result is judged as any other.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import pathlib
+import tempfile
+from typing import NamedTuple
+
+import numpy as np
+
+from ._optimise import refit
+from ._parametrization import REST_TO_REST, InputSpaceConfig, Task
+
+LIBRARY_FILE = pathlib.Path(__file__).with_name("crossings.json")
+"""The shipped library."""
+
+MAX_DISTANCE_DEG = 12.0
+"""The farthest entry used as a guess: ``|Δα_start| + |Δα_end|`` [deg]."""
+
+DURATION_RATIO = 1.5
+"""Entries are used for durations within this ratio of their own (either way)."""
+
+LIBRARY_ITER = 150
+"""Levenberg–Marquardt steps of the try from a library guess, before the cold chain."""
+
+
+class Crossing(NamedTuple):
+    """One solved rest-to-rest move.
+
+    Attributes:
+        q_start, q_end: its end equilibria, f64[3] [m, m, rad].
+        duration: T [s].
+        config: the ``InputSpaceConfig`` it was solved with (``theta``'s basis and cap).
+        theta: the solved coefficients, f64[2, K].
+    """
+
+    q_start: np.ndarray
+    q_end: np.ndarray
+    duration: float
+    config: InputSpaceConfig
+    theta: np.ndarray
+
+    @property
+    def alpha_start(self) -> float:
+        """α at the start [rad]."""
+        return float(self.q_start[2])
+
+    @property
+    def alpha_end(self) -> float:
+        """α at the end [rad]."""
+        return float(self.q_end[2])
+
+
+def _config_of(d: dict) -> InputSpaceConfig:
+    return InputSpaceConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+def read_library(path: str | os.PathLike = LIBRARY_FILE) -> tuple[Crossing, ...]:
+    """The entries of a library file (none if it does not exist).
+
+    Raises:
+        ValueError: for a file that is not a library (names the file).
+    """
+    path = pathlib.Path(path)
+    if not path.exists():
+        return ()
+    try:
+        rows = json.loads(path.read_text())["crossings"]
+        return tuple(Crossing(np.asarray(r["q_start"], float), np.asarray(r["q_end"], float), float(r["duration"]),
+                              _config_of(r["config"]), np.asarray(r["theta"], float)) for r in rows)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path} is not a crossing library: {exc}") from None
+
+
+@functools.lru_cache(maxsize=1)
+def shipped() -> tuple[Crossing, ...]:
+    """The shipped library's entries (read once per process)."""
+    return read_library(LIBRARY_FILE)
+
+
+def write_library(path: str | os.PathLike, entries: tuple[Crossing, ...] | list[Crossing]) -> None:
+    """Write entries to a library file (to a temporary name, then moved into place)."""
+    path = pathlib.Path(path)
+    rows = [{"q_start": np.asarray(e.q_start).tolist(), "q_end": np.asarray(e.q_end).tolist(), "duration": e.duration,
+             "config": e.config._asdict(), "theta": np.asarray(e.theta).tolist()} for e in entries]
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump({"crossings": rows}, f, indent=1)
+    os.replace(tmp, path)
+
+
+def nearest(task: Task, entries: tuple[Crossing, ...]) -> tuple[Crossing, bool, float] | None:
+    """The entry nearest a rest-to-rest task, directly or mirrored.
+
+    Returns:
+        ``(entry, mirrored, distance [deg])`` for the entry (or its mirror image) of a duration
+        within ``DURATION_RATIO`` whose ``|Δα_start| + |Δα_end|`` is smallest, if that is at most
+        ``MAX_DISTANCE_DEG`` (ties: the nearer duration); None otherwise, and for a sine.
+    """
+    if int(task.kind) != REST_TO_REST or not entries:
+        return None
+    a, b, T = (math.degrees(float(task.q_start[2])), math.degrees(float(task.q_end[2])),
+               float(task.duration))
+    best = None
+    for e in entries:
+        ratio = abs(math.log(T / e.duration))
+        if ratio > math.log(DURATION_RATIO) + 1e-12:
+            continue
+        ea, eb = math.degrees(e.alpha_start), math.degrees(e.alpha_end)
+        for mirrored, (sa, sb) in ((False, (ea, eb)), (True, (-ea, -eb))):
+            d = abs(a - sa) + abs(b - sb)
+            key = (d, ratio)
+            if d <= MAX_DISTANCE_DEG and (best is None or key < best[0]):
+                best = (key, e, mirrored)
+    return None if best is None else (best[1], best[2], best[0][0])
+
+
+class Guess(NamedTuple):
+    """A first guess from the library (``warm_start``).
+
+    Attributes:
+        theta: the coefficients in the task's basis, f64[2, K].
+        entry: the entry it comes from.
+        mirrored: the entry's mirror image was used (θ's rows swapped).
+        distance_deg: ``|Δα_start| + |Δα_end|`` between the task and the (mirrored) entry [deg].
+    """
+
+    theta: np.ndarray
+    entry: Crossing
+    mirrored: bool
+    distance_deg: float
+
+    @property
+    def label(self) -> str:
+        """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored)``."""
+        s = -1.0 if self.mirrored else 1.0
+        return (f"library: alpha {s * math.degrees(self.entry.alpha_start):+.2f} -> "
+                f"{s * math.degrees(self.entry.alpha_end):+.2f} deg T={self.entry.duration:g} s"
+                f"{' (mirrored)' if self.mirrored else ''}, {self.distance_deg:.2f} deg away")
+
+
+def warm_start(task: Task, cfg: InputSpaceConfig, entries: tuple[Crossing, ...] | None = None) -> Guess | None:
+    """The first guess from the library for a task, in ``cfg``'s basis; None if no entry is near (``nearest``).
+
+    Args:
+        task: the task (a sine gets None).
+        cfg: the settings the guess is for (its basis).
+        entries: the library; default the shipped one (``shipped``).
+    """
+    hit = nearest(task, shipped() if entries is None else entries)
+    if hit is None:
+        return None
+    e, mirrored, distance = hit
+    theta = np.asarray(e.theta)[::-1] if mirrored else np.asarray(e.theta)
+    theta = np.array(theta) if e.config.basis == cfg.basis else refit(theta, e.config, cfg)
+    return Guess(theta, e, mirrored, distance)
+
+
+def library_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
+    """The settings of the try from a library guess: ``cfg`` with Levenberg–Marquardt from the start for
+    ``LIBRARY_ITER`` steps (the guess is already in the basin Adam would look for) and no restarts."""
+    return cfg._replace(adam_iter=0, max_iter=LIBRARY_ITER, restarts=False)

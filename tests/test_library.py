@@ -1,0 +1,125 @@
+"""The shipped library of solved crossings (``planning.input_space._library``): lookup, mirror, files, entries."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dejax import model
+from dejax.planning import input_space
+from dejax.planning.input_space import _library
+
+MIRROR = np.array([-1.0, 1.0, -1.0])  # qx → −qx, qy → qy, α → −α
+
+
+def _entry(a_deg, b_deg, T, basis=16, seed=0):
+    theta = np.random.default_rng(seed).normal(size=(2, basis))
+    return _library.Crossing(np.array([0.0, 0.035, np.radians(a_deg)]), np.array([0.0, 0.035, np.radians(b_deg)]), T,
+                             input_space.InputSpaceConfig(basis=basis), theta)
+
+
+def _task(a_deg, b_deg, T):
+    q0, q1 = np.array([0.0, 0.035, np.radians(a_deg)]), np.array([0.0, 0.035, np.radians(b_deg)])
+    return input_space.Task(jnp.asarray(q0), jnp.asarray(q1), jnp.zeros(2), jnp.zeros(2), jnp.asarray(T))
+
+
+def test_model_is_mirror_symmetric(params, rng):
+    # The premise of mirroring an entry: eq. (1) at the mirrored state with the DEAs swapped gives
+    # the mirrored acceleration, and the mirrored equilibrium's static input is the swapped one.
+    for _ in range(5):
+        q = np.array([0.01 * rng.normal(), 0.035 + 0.002 * rng.normal(), 0.3 * rng.normal()])
+        qd, u = 0.05 * rng.normal(size=3), rng.uniform(0.0, params.u_max, 2)
+        a = np.asarray(model.forward_dynamics(params, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(u)))
+        b = np.asarray(model.forward_dynamics(params, jnp.asarray(MIRROR * q), jnp.asarray(MIRROR * qd),
+                                              jnp.asarray(u[::-1])))
+        np.testing.assert_allclose(b, MIRROR * a, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+
+
+def test_nearest_picks_the_closest_entry_directly_or_mirrored():
+    entries = (_entry(-24.27, 24.27, 2.0), _entry(-14.0, 24.27, 2.0, seed=1), _entry(-20.0, 20.0, 1.0, seed=2))
+    e, mirrored, d = _library.nearest(_task(-23.0, 23.5, 2.0), entries)
+    assert e is entries[0] and not mirrored and d == pytest.approx(1.27 + 0.77)
+    # Right to left: the mirror of -14 -> 24.27 is 14 -> -24.27.
+    e, mirrored, d = _library.nearest(_task(15.0, -24.0, 2.2), entries)
+    assert e is entries[1] and mirrored and d == pytest.approx(1.0 + 0.27)
+    # The duration must be within DURATION_RATIO: a 1 s task gets the 1 s entry, a 0.5 s one none.
+    assert _library.nearest(_task(-24.0, 24.0, 1.0), entries)[0] is entries[2]
+    assert _library.nearest(_task(-24.0, 24.0, 0.5), entries) is None
+    # Too far: more than MAX_DISTANCE_DEG in |Δα_start| + |Δα_end|.
+    assert _library.nearest(_task(-5.0, 5.0, 2.0), entries) is None
+    # A sine never gets a guess.
+    sine = _task(-23.0, 23.5, 2.0)._replace(kind=jnp.asarray(input_space.TRACK_SINE))
+    assert _library.nearest(sine, entries) is None
+
+
+def test_warm_start_swaps_the_dea_rows_of_a_mirrored_entry_and_refits_the_basis():
+    e = _entry(-24.27, 24.27, 2.0)
+    cfg = input_space.InputSpaceConfig(basis=16)
+    g = _library.warm_start(_task(-24.27, 24.27, 2.0), cfg, (e,))
+    np.testing.assert_array_equal(g.theta, e.theta)
+    assert g.label == "library: alpha -24.27 -> +24.27 deg T=2 s, 0.00 deg away"
+    g = _library.warm_start(_task(24.0, -24.27, 2.0), cfg, (e,))
+    np.testing.assert_array_equal(g.theta, e.theta[::-1])
+    assert g.mirrored and g.label == "library: alpha +24.27 -> -24.27 deg T=2 s (mirrored), 0.27 deg away"
+    wide = _library.warm_start(_task(-24.27, 24.27, 2.0), cfg._replace(basis=32), (e,)).theta
+    assert wide.shape == (2, 32)
+    np.testing.assert_allclose(wide, input_space.refit(e.theta, e.config, cfg._replace(basis=32)), rtol=0, atol=0)
+
+
+def test_library_file_round_trip_and_a_bad_file(tmp_path):
+    entries = [_entry(-24.27, 24.27, 2.0), _entry(-14.0, 20.0, 3.0, basis=32, seed=3)]
+    path = tmp_path / "lib.json"
+    _library.write_library(path, entries)
+    back = _library.read_library(path)
+    assert len(back) == 2
+    for a, b in zip(entries, back):
+        assert (a.duration, a.config) == (b.duration, b.config)
+        for f in ("q_start", "q_end", "theta"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert _library.read_library(tmp_path / "none.json") == ()
+    path.write_text(json.dumps({"rows": []}))
+    with pytest.raises(ValueError, match="lib.json is not a crossing library"):
+        _library.read_library(path)
+
+
+@pytest.mark.slow
+def test_shipped_entries_are_verified_plans_and_their_mirrors_too(params):
+    # Every shipped entry, re-planned at the closed loop's step between its own end poses, is
+    # inside U and arrives at rest (its goal); the mirrored task planned from the swapped rows is
+    # the mirror image of the plan, to round-off.
+    from dejax.planning._zero_dynamics import feasibility
+
+    entries = _library.shipped()
+    assert len(entries) >= 5
+    assert {np.sign(e.alpha_start) for e in entries} == {-1.0}  # left to right; right to left by mirror
+    for e in entries:
+        task = input_space.make_task(params, e.q_start, e.q_end, e.duration)
+        pl = input_space.plan(params, task, e.theta, e.config)
+        assert bool(feasibility(params, pl).feasible)
+        end = np.asarray(input_space.end_error(task, pl.q[-1], pl.qd[-1]))
+        assert input_space.arrived(end, e.config), (np.degrees(e.alpha_start), np.degrees(e.alpha_end), e.duration)
+    e = entries[0]
+    task = input_space.make_task(params, e.q_start, e.q_end, e.duration)
+    mirror = input_space.make_task(params, e.q_start * MIRROR, e.q_end * MIRROR, e.duration)
+    np.testing.assert_allclose(np.asarray(mirror.u_start), np.asarray(task.u_start)[::-1], rtol=1e-12)
+    a = input_space.plan(params, task, e.theta, e.config)
+    b = input_space.plan(params, mirror, e.theta[::-1], e.config)
+    np.testing.assert_allclose(np.asarray(b.q), np.asarray(a.q) * MIRROR, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(b.u), np.asarray(a.u)[:, ::-1], rtol=0, atol=1e-12 * params.u_max)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dt", [5e-4, 2.5e-4])
+def test_a_crossing_next_to_an_entry_is_solved_from_it_at_either_loss_step(params, paper_workspace, dt):
+    # -23.5 -> 24 deg in 2 s is 1.0 deg (in total) from the shipped Fig. 4 entry: the try from the
+    # library arrives within its LIBRARY_ITER steps, with the loss's RK4 step at 5e-4 s or halved
+    # (the outcome does not hang on the step's round-off); the plan is checked at 1e-4 s.
+    ws = paper_workspace
+    cfg = input_space.default_config("quintic")._replace(dt=dt)
+    r = input_space.input_task(params, ws["q"], ws["u"], ws["stable"], "quintic", np.radians(-23.5), np.radians(24.0),
+                               2.0, 0.0, cfg)
+    assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
+    assert r.iterations <= _library.LIBRARY_ITER and r.path.config.adam_iter == 0
+    assert r.path.guess.startswith("library: alpha -24.27 -> +24.27 deg T=2 s")
+    assert _library.nearest(r.path.task, _library.shipped())[2] < 1.5
