@@ -24,9 +24,9 @@ from dejax.planning import input_space
 from dejax.planning.input_space import _library
 
 TRACK_TOL = 1e-4
-ANGLES = ((24.27, 24.27), (20.0, 20.0), (14.0, 14.0), (24.27, 14.0), (14.0, 24.27))
-"""|alpha_start|, |alpha_end| [deg] of the entries (start on the left, alpha < 0)."""
-DURATIONS = (2.0, 1.0, 3.0)
+ENTRIES = ((-24.27, 24.27, 2.0), (-20.0, 20.0, 2.0), (-24.27, 14.0, 2.0), (-24.27, 24.27, 1.0), (-20.0, 20.0, 1.0),
+           (-24.27, 24.27, 3.0), (-20.0, 20.0, 3.0), (-14.0, 14.0, 3.0))
+"""alpha_start, alpha_end [deg] and T [s] of the entries, in the order they are planned (start on the left)."""
 
 
 def main():
@@ -42,26 +42,24 @@ def main():
     path = _library.LIBRARY_FILE
     entries = list(_library.read_library(path))
     have = {(round(np.degrees(e.alpha_start), 2), round(np.degrees(e.alpha_end), 2), e.duration) for e in entries}
-    for T in DURATIONS:
-        for a, b in ANGLES:
-            key = (-a, b, T)
-            if key in have:
-                print(f"alpha {-a:+.2f} -> {b:+.2f} deg, T = {T:g} s: in the library", flush=True)
-                continue
-            t0 = time.perf_counter()
-            r = input_space.input_task(p, ws["q"], ws["u"], ws["stable"], "quintic", np.radians(-a), np.radians(b),
-                                       T, 0.0, input_space.default_config("quintic"), quiet=args.quiet)
-            goal, note = input_space.goal_met(r.path)
-            ok = goal and bool(r.report.feasible) and r.tracking_max < TRACK_TOL
-            print(f"alpha {-a:+.2f} -> {b:+.2f} deg, T = {T:g} s: {'kept' if ok else 'not kept'} ({note}; "
-                  f"feasible {bool(r.report.feasible)}, tracking {r.tracking_max:.1e}; {r.iterations} steps, "
-                  f"{time.perf_counter() - t0:.0f} s)", flush=True)
-            if ok:
-                task = r.path.task
-                entries.append(_library.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), T, r.path.config,
-                                                 np.asarray(r.path.theta)))
-                _library.write_library(path, entries)
-                _library.shipped.cache_clear()  # the next entry starts from this one where it is nearest
+    for a, b, T in ENTRIES:
+        if (a, b, T) in have:
+            print(f"alpha {a:+.2f} -> {b:+.2f} deg, T = {T:g} s: in the library", flush=True)
+            continue
+        t0 = time.perf_counter()
+        r = input_space.input_task(p, ws["q"], ws["u"], ws["stable"], "quintic", np.radians(a), np.radians(b),
+                                   T, 0.0, input_space.default_config("quintic"), quiet=args.quiet)
+        goal, note = input_space.goal_met(r.path)
+        ok = goal and bool(r.report.feasible) and r.tracking_max < TRACK_TOL
+        print(f"alpha {a:+.2f} -> {b:+.2f} deg, T = {T:g} s: {'kept' if ok else 'not kept'} ({note}; "
+              f"feasible {bool(r.report.feasible)}, tracking {r.tracking_max:.1e}; {r.iterations} steps from the "
+              f"{r.path.guess}, {time.perf_counter() - t0:.0f} s)", flush=True)
+        if ok:
+            task = r.path.task
+            entries.append(_library.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), T, r.path.config,
+                                             np.asarray(r.path.theta)))
+            _library.write_library(path, entries)
+            _library.shipped.cache_clear()  # the next entry starts from this one where it is nearest
     print(f"{len(entries)} entries in {path}")
 
 

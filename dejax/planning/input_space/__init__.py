@@ -8,14 +8,6 @@ first guesses) and ``_tasks`` (workspace requests to planned, checked and
 tracked results).
 """
 
-from ._objective import (
-    LossAux,
-    backwards_deg,
-    end_error,
-    end_tolerance,
-    loss,
-    residuals,
-)
 from ._library import (
     DURATION_RATIO,
     LIBRARY_FILE,
@@ -26,8 +18,17 @@ from ._library import (
     library_config,
     nearest,
     read_library,
+    shipped,
     warm_start,
     write_library,
+)
+from ._objective import (
+    LossAux,
+    backwards_deg,
+    end_error,
+    end_tolerance,
+    loss,
+    residuals,
 )
 from ._optimise import (
     LANES,
@@ -83,5 +84,5 @@ __all__ = [
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
     "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "Crossing", "Guess", "FIRST_GUESS",
     "library_config",
-    "nearest", "read_library", "warm_start", "write_library",
+    "nearest", "read_library", "shipped", "warm_start", "write_library",
 ]

@@ -46,6 +46,12 @@ The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and, past 4, 
 (``docs/benchmarks.md``)."""
 
 
+def program_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
+    """``cfg`` without the settings of the optimisation loop (step counts, restarts), which change no
+    program: the key of the planner's programs."""
+    return cfg._replace(adam_iter=0, max_iter=0, restarts=False)
+
+
 def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
     """Jitted and vmapped over tasks (leading axis: task): ``(θ, opt state, task) ↦ (θ', state', loss,
     aux)`` (an Adam step), ``(θ, task) ↦ (residuals, aux)`` and ``(θ, task) ↦ (∂residuals/∂θ,
@@ -74,7 +80,7 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
         return (opt, batched(step, 3, "step"), batched(res, 2, "residuals"),
                 batched(jax.jacfwd(with_res, has_aux=True), 2, "jacobian"))
 
-    cfg = cfg._replace(adam_iter=0, max_iter=0, restarts=False)  # the loop's settings, not the programs'
+    cfg = program_config(cfg)
     opt, vstep, vres, vjac = PROGRAMS.get((cfg, steps), build)  # new names: with_res must keep calling the unbatched res
     return (opt, lambda theta, state, tasks: vstep(theta, state, tasks, p),
             lambda theta, tasks: vres(theta, tasks, p), lambda theta, tasks: vjac(theta, tasks, p))

@@ -23,6 +23,7 @@ from ._optimise import (
     InputSpaceResult,
     _steps,
     optimise_batch,
+    program_config,
     refit,
     restarts,
 )
@@ -46,7 +47,7 @@ def plan(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig = InputSpace
 def _verified(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, dt: float) -> tuple[Plan, Feasibility]:
     """``plan`` and its feasibility report, in one program per (config, step count), kept between
     runs (``dejax._optimise.exported``)."""
-    steps = _steps(float(task.duration), dt)
+    steps, cfg = _steps(float(task.duration), dt), program_config(cfg)
 
     def build():
         def planned(p, task, theta):
