@@ -53,18 +53,19 @@ def test_nearest_picks_the_closest_entry_directly_or_mirrored():
     assert _library.nearest(sine, entries) is None
 
 
-def test_warm_start_swaps_the_dea_rows_of_a_mirrored_entry_and_refits_the_basis():
-    e = _entry(-24.27, 24.27, 2.0)
-    cfg = input_space.InputSpaceConfig(basis=16)
+def test_warm_start_swaps_the_dea_rows_of_a_mirrored_entry_and_keeps_its_basis():
+    e = _entry(-24.27, 24.27, 2.0, basis=32)._replace(
+        config=input_space.InputSpaceConfig(basis=32, w_end=0.1, u_frac=0.97))
+    cfg = input_space.default_config("quintic")  # 16 bumps, the task's cap 0.85
     g = _library.warm_start(_task(-24.27, 24.27, 2.0), cfg, (e,))
     np.testing.assert_array_equal(g.theta, e.theta)
     assert g.label == "library: alpha -24.27 -> +24.27 deg T=2 s, 0.00 deg away"
+    # The try keeps the task's settings but the entry's basis and terminal weight, LM only.
+    assert g.config == cfg._replace(basis=32, w_end=0.1, adam_iter=0, max_iter=_library.LIBRARY_ITER,
+                                    restarts=False)
     g = _library.warm_start(_task(24.0, -24.27, 2.0), cfg, (e,))
     np.testing.assert_array_equal(g.theta, e.theta[::-1])
     assert g.mirrored and g.label == "library: alpha +24.27 -> -24.27 deg T=2 s (mirrored), 0.27 deg away"
-    wide = _library.warm_start(_task(-24.27, 24.27, 2.0), cfg._replace(basis=32), (e,)).theta
-    assert wide.shape == (2, 32)
-    np.testing.assert_allclose(wide, input_space.refit(e.theta, e.config, cfg._replace(basis=32)), rtol=0, atol=0)
 
 
 def test_library_file_round_trip_and_a_bad_file(tmp_path):

@@ -24,7 +24,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._optimise import refit
 from ._parametrization import REST_TO_REST, InputSpaceConfig, Task
 
 LIBRARY_FILE = pathlib.Path(__file__).with_name("crossings.json")
@@ -135,44 +134,50 @@ class Guess(NamedTuple):
     """A first guess from the library (``warm_start``).
 
     Attributes:
-        theta: the coefficients in the task's basis, f64[2, K].
+        theta: the entry's coefficients (rows swapped if mirrored), f64[2, K] in ``config``'s basis.
+        config: the settings of the try from it (``library_config``).
         entry: the entry it comes from.
-        mirrored: the entry's mirror image was used (θ's rows swapped).
+        mirrored: the entry's mirror image was used.
         distance_deg: ``|Δα_start| + |Δα_end|`` between the task and the (mirrored) entry [deg].
     """
 
     theta: np.ndarray
+    config: InputSpaceConfig
     entry: Crossing
     mirrored: bool
     distance_deg: float
 
     @property
     def label(self) -> str:
-        """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored)``."""
+        """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored), 0.50 deg away``."""
         s = -1.0 if self.mirrored else 1.0
         return (f"library: alpha {s * math.degrees(self.entry.alpha_start):+.2f} -> "
                 f"{s * math.degrees(self.entry.alpha_end):+.2f} deg T={self.entry.duration:g} s"
                 f"{' (mirrored)' if self.mirrored else ''}, {self.distance_deg:.2f} deg away")
 
 
+def library_config(cfg: InputSpaceConfig, entry: Crossing) -> InputSpaceConfig:
+    """The settings of the try from a library entry: ``cfg`` (the task's own: its cap, tolerances) with
+    the entry's basis and terminal weight, so that its θ is used as it was solved, and
+    Levenberg–Marquardt from the start for ``LIBRARY_ITER`` steps (the guess is already in the basin
+    Adam would look for), no restarts."""
+    return cfg._replace(basis=entry.config.basis, w_end=entry.config.w_end, adam_iter=0, max_iter=LIBRARY_ITER,
+                        restarts=False)
+
+
 def warm_start(task: Task, cfg: InputSpaceConfig, entries: tuple[Crossing, ...] | None = None) -> Guess | None:
-    """The first guess from the library for a task, in ``cfg``'s basis; None if no entry is near (``nearest``).
+    """The first guess from the library for a task and the settings to try it with; None if no entry is
+    near (``nearest``).
 
     Args:
         task: the task (a sine gets None).
-        cfg: the settings the guess is for (its basis).
+        cfg: the task's settings (``library_config`` keeps all but the basis, the terminal weight
+            and the loop's).
         entries: the library; default the shipped one (``shipped``).
     """
     hit = nearest(task, shipped() if entries is None else entries)
     if hit is None:
         return None
     e, mirrored, distance = hit
-    theta = np.asarray(e.theta)[::-1] if mirrored else np.asarray(e.theta)
-    theta = np.array(theta) if e.config.basis == cfg.basis else refit(theta, e.config, cfg)
-    return Guess(theta, e, mirrored, distance)
-
-
-def library_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
-    """The settings of the try from a library guess: ``cfg`` with Levenberg–Marquardt from the start for
-    ``LIBRARY_ITER`` steps (the guess is already in the basin Adam would look for) and no restarts."""
-    return cfg._replace(adam_iter=0, max_iter=LIBRARY_ITER, restarts=False)
+    theta = np.array(np.asarray(e.theta)[::-1] if mirrored else e.theta)
+    return Guess(theta, library_config(cfg, e), e, mirrored, distance)

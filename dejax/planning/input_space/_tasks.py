@@ -16,7 +16,7 @@ from .._endpoints import equilibrium_at
 from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
-from ._library import library_config, warm_start
+from ._library import warm_start
 from ._objective import end_error, end_tolerance
 from ._optimise import (
     PROGRAMS,
@@ -210,15 +210,15 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     for (_, cfg, _), members in groups.items():
         pending, attempts = members, restarts(tasks[members[0]], cfg)
         guesses = {i: g for i in members if (g := warm_start(tasks[i], cfg, library)) is not None}
-        if guesses:  # first, Levenberg–Marquardt from the library's nearest solved crossing
-            ks, c = list(guesses), library_config(cfg)
+        for c in dict.fromkeys(g.config for g in guesses.values()):  # first, LM from the nearest entry
+            ks = [i for i, g in guesses.items() if g.config == c]
             out = optimise_batch(p, [tasks[i] for i in ks], c, np.stack([guesses[i].theta for i in ks]),
                                  quiet=quiet)
             for i, r in zip(ks, out):
                 iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
                 if r.success:
                     chosen[i], labels[i] = (r, c), guesses[i].label
-            pending = [i for i in members if chosen[i] is None]
+        pending = [i for i in members if chosen[i] is None]
         final: list[dict] = []  # per try: task → its final θ
         for n, (c, warm) in enumerate(attempts):
             if not pending:
