@@ -265,6 +265,45 @@ def test_sine_success_waits_for_track_stop(params, fig4):
     assert bool(a1.success) and not bool(a2.success) and float(l1) == float(l2)
 
 
+def test_a_sine_short_of_track_stop_returns_its_iterate_closest_to_the_sine(params, monkeypatch):
+    # Where a sine's optimisation runs out before track_stop, the result is the evaluated iterate of
+    # smallest max |α − α_ref| (the goal's own measure), not the one of lowest loss. A stand-in
+    # problem makes the two differ: the loss |θ − 1|² falls all the way to θ = 1, while the
+    # "tracking error" |mean θ − 0.5| is smallest half way there.
+    import optax
+
+    from dejax.planning.input_space import _optimise
+
+    def aux_of(th):
+        track = jnp.abs(jnp.mean(th, axis=(1, 2)) - 0.5) + 1.0  # never within any tolerance
+        z = jnp.zeros(th.shape[0])
+        return input_space.LossAux(z, z, z, jnp.zeros((th.shape[0], 6)), z, track, jnp.zeros(th.shape[0], bool))
+
+    opt = optax.adam(0.05)
+
+    def step(th, st, tasks):
+        g = 2.0 * (th - 1.0)
+        upd, st = jax.vmap(opt.update)(g, st, th)
+        return th + upd, st, jnp.sum((th - 1.0) ** 2, axis=(1, 2)), aux_of(th)
+
+    def res(th, tasks):
+        return (th - 1.0).reshape(th.shape[0], -1), aux_of(th)
+
+    def jac(th, tasks):
+        n = th[0].size
+        return jnp.broadcast_to(jnp.eye(n).reshape(n, *th.shape[1:]), (th.shape[0], n, *th.shape[1:])), res(th, tasks)
+
+    monkeypatch.setattr(_optimise, "_compiled", lambda p, cfg, steps: (opt, step, res, jac))
+    sine = input_space.Task(jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), jnp.zeros(2), jnp.asarray(0.5),
+                            kind=jnp.asarray(input_space.TRACK_SINE))
+    cfg = input_space.InputSpaceConfig(basis=4, adam_iter=40, max_iter=45)
+    r = input_space.optimise(params, sine, cfg, np.zeros((2, 4)))
+    h = r.history
+    assert not r.success and np.argmin(h["track_deg"]) < np.argmin(h["loss"])  # the two measures part
+    assert float(aux_of(jnp.asarray(r.theta)[None]).track_deg[0]) == pytest.approx(np.min(h["track_deg"]), rel=1e-12)
+    assert abs(float(np.mean(r.theta)) - 0.5) < 0.05  # half way, not at the loss minimum θ = 1
+
+
 def test_terminal_term_is_the_scaled_final_state_error(params, fig4):
     # With w_end > 0 the loss gains exactly w_end·|end_error / end_tolerance|², the final state taken
     # from a rollout here (to 1e-10 relative); a sine gets no terminal term.
@@ -300,7 +339,10 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
     assert input_space.restarts(task, cfg._replace(restarts=False)) == [(cfg._replace(restarts=False), None)]
     assert [input_space.restarts(task, cfg._replace(max_iter=m))[2].config.max_iter for m in (1, 100)] == [1, 50]
     sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
-    assert input_space.restarts(sine, cfg) == [(cfg, None)]
+    assert input_space.restarts(sine, cfg) == [(cfg, None)]  # a cap of 0.98 already
+    robust = cfg._replace(u_frac=0.85, max_iter=800)  # a sine with headroom: then its final θ at 0.98
+    assert input_space.restarts(sine, robust) == [
+        (robust, None), (robust._replace(u_frac=0.98, adam_iter=0, max_iter=400, restarts=False), 0)]
     seen, starts = [], []
 
     def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
@@ -313,12 +355,24 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
     monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
     ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
     r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
-                            float(task.q_end[2]), 2.0, cfg=cfg)
+                            float(task.q_end[2]), 2.0, cfg=cfg, library=())
     assert seen == [(0.0, 16), (0.1, 16), (0.1, 32)] and r.iterations == 21 and r.wall_time_s == 6.0
     assert starts[0] is None and starts[1] is None and starts[2].shape == (1, 2, 32)
     np.testing.assert_array_equal(starts[2][0], input_space.refit(3.0 * np.asarray(theta), tried[1].config,
                                                                tried[2].config))
     assert r.path.config == tried[2].config and r.history["loss"][0] == 3
+    assert r.path.guess == input_space.FIRST_GUESS
+    # With a library entry at the task's ends, its θ is tried first, in its own basis, LM only; a
+    # success there ends the chain, and the path names the entry.
+    entry = input_space.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), 2.0,
+                                 cfg._replace(basis=24, w_end=0.1), np.full((2, 24), 0.5))
+    seen.clear(), starts.clear()
+    r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
+                            float(task.q_end[2]), 2.0, cfg=cfg, library=(entry,))
+    assert seen == [(0.1, 24)] and r.iterations == 7
+    np.testing.assert_array_equal(starts[0][0], entry.theta)
+    assert r.path.config == input_space.library_config(cfg, entry) and r.path.config.adam_iter == 0
+    assert r.path.guess.startswith("library: alpha")
 
 
 def test_refit_keeps_the_bump_sum(params):

@@ -124,7 +124,7 @@ def test_levenberg_marquardt_batch_solves_each_task_as_alone():
             val = np.sum(r**2, axis=1)
             return val, Aux(val < 1e-20)
 
-        out = _lm.run(th, todo, jacobian, evaluate, 5, 200, lambda ks, it, acc, v, a: trials.append((list(ks), it)))
+        out = _lm.run(th, todo, jacobian, evaluate, 5, 200, lambda ks, it, acc, v, a, th: trials.append((list(ks), it)))
         return out, trials
 
     (theta, ok, stop), _ = run(starts, np.array([True, True, False, True]))
@@ -152,7 +152,7 @@ def test_descend_stops_each_task_at_its_first_success():
     seen = []
     theta, ok, stop, best, best_val = _lanes.descend(th0, jax.vmap(opt.init)(jnp.asarray(th0)),
                                                      np.array([True, True, False]), step, 20,
-                                                     lambda ks, it, v, a: seen.append((it, list(ks))))
+                                                     lambda ks, it, v, a, th: seen.append((it, list(ks))))
     assert ok.tolist() == [True, True, False] and stop[0] == 0 and theta[0, 0] == 1.05
     # task 1: θ_k = 3 (1 − 0.5^k), within 0.1 of 3 first at k = 5
     assert stop[1] == 5 and abs(theta[1, 0] - 3.0 * (1 - 0.5**5)) < 1e-12

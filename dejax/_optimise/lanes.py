@@ -180,7 +180,7 @@ def descend(theta: np.ndarray, state, todo: np.ndarray, step: Callable, steps: i
         todo: the tasks to run, bool[B].
         step: ``(ks, θ[ks], state[ks]) ↦ (θ', state', loss, success, aux)`` for the tasks ks (leading axis len(ks)).
         steps: the last step index.
-        record: ``record(ks, it, loss, aux)``, called on every evaluation.
+        record: ``record(ks, it, loss, aux, θ[ks])``, called on every evaluation (θ: the evaluated iterates).
         progress: ``progress(it, success)`` after each step, if given.
 
     Returns:
@@ -201,7 +201,7 @@ def descend(theta: np.ndarray, state, todo: np.ndarray, step: Callable, steps: i
             break
         new, new_state, val, succ, aux = step(ks, theta[ks], take(state, ks))
         val, succ = np.asarray(val), np.asarray(succ, bool)
-        record(ks, it, val, aux)
+        record(ks, it, val, aux, theta[ks])
         better = np.isfinite(val) & (val < best_val[ks])
         best[ks[better]], best_val[ks[better]] = theta[ks[better]], val[better]
         success[ks[succ]], stop[ks[succ]], running[ks[succ]] = True, it, False

@@ -67,7 +67,7 @@ def run(theta: np.ndarray, todo: np.ndarray, jacobian: Callable, evaluate: Calla
             (``jax.jacfwd`` of ``θ ↦ (r, (r, aux))``, vmapped).
         evaluate: ``(ks, trial θ[ks]) ↦ (|r|² f64[n], aux)``, with ``aux.success`` bool[n].
         it0, max_iter: the trial steps are numbered ``it0 + 1 … max_iter``.
-        record: ``record(ks, it, accepted bool[n], loss f64[n], aux)``, called on every trial.
+        record: ``record(ks, it, accepted bool[n], loss f64[n], aux, trial θ[ks])``, called on every trial.
         progress: ``progress(it, success)`` after each trial step, if given.
 
     Returns:
@@ -104,7 +104,7 @@ def run(theta: np.ndarray, todo: np.ndarray, jacobian: Callable, evaluate: Calla
         val, aux = evaluate(ks, trial[ks])
         val, succ = np.asarray(val), np.asarray(aux.success, bool)
         acc = np.isfinite(val) & (val < np.array([jac[k][2] for k in ks]))
-        record(ks, it, acc, val, aux)
+        record(ks, it, acc, val, aux, trial[ks])
         for m, k in enumerate(ks):
             if acc[m]:
                 theta[k], lam[k] = trial[k], accepted(lam[k])

@@ -322,7 +322,7 @@ def refine_batch(p: Params, specs: TaskSpec, cfg: RefineConfig = RefineConfig(),
             return th_new, st_new, v, a.success, a
         return _lanes.map_chunks(call, ks, b, STEP_LANES, th, st)
 
-    def record(ks, it, v, a):
+    def record(ks, it, v, a, _theta):
         loss_h[ks, it], viol_h[ks, it] = v, a.plan_violation
 
     def progress(it, succ):
@@ -353,7 +353,7 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
     jacobian = _lanes.over(compiled_jacobian(p, cfg, steps), specs, b, LM_LANES)
     evaluate = _lanes.over(compiled_check(p, cfg, steps), specs, b, LM_LANES)
 
-    def record(ks, it, acc, val, aux):  # a rejected trial leaves the task where it was
+    def record(ks, it, acc, val, aux, _trial):  # a rejected trial leaves the task where it was
         loss_h[ks, it] = np.where(acc, val, loss_h[ks, it - 1])
         viol_h[ks, it] = np.where(acc, aux.plan_violation, viol_h[ks, it - 1])
 

@@ -19,6 +19,7 @@ from ...model import Array, Params
 from ._objective import loss, residuals
 from ._parametrization import (
     REST_TO_REST,
+    TRACK_SINE,
     InputSpaceConfig,
     Task,
     _basis,
@@ -94,7 +95,8 @@ class InputSpaceResult(NamedTuple):
         success: the refinement-step rollout ended at (q_end, 0) within tolerance without overshoot.
         iterations: optimiser steps taken (Adam steps, then Levenberg–Marquardt trial steps).
         adam_iterations: how many of those were Adam steps.
-        history: ``{"loss", "settle", "overshoot"}`` per evaluated iterate, f64[iterations + 1].
+        history: ``{"loss", "settle", "overshoot", "track_deg"}`` per evaluated iterate (``track_deg``: a
+            sine's max ``|α − α_ref|`` [deg], 0 rest to rest), f64[iterations + 1].
         wall_time_s: wall time of the optimisation [s] (of the whole batch, for ``optimise_batch``).
     """
 
@@ -131,7 +133,8 @@ def optimise(p: Params, task: Task, cfg: InputSpaceConfig = InputSpaceConfig(), 
         quiet: no progress bar.
 
     Returns:
-        The best iterate (the first successful one, else the lowest loss).
+        The best iterate: the first successful one; else, for a sine, the evaluated iterate closest
+        to the sine (smallest max ``|α − α_ref|``), and for a move the one of lowest loss.
     """
     return optimise_batch(p, [task], cfg, None if theta0 is None else np.asarray(theta0, float)[None], quiet)[0]
 
@@ -167,11 +170,18 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: InputSpaceConfig = InputSp
     batch = stack(tasks)
     theta = (np.stack([np.asarray(initial_theta(p, t, cfg)) for t in tasks]) if theta0 is None
              else np.asarray(theta0, float))
-    hist = [{"loss": [], "settle": [], "overshoot": []} for _ in range(b)]
+    hist = [{"loss": [], "settle": [], "overshoot": [], "track_deg": []} for _ in range(b)]
 
-    def record(ks, val, aux):
+    closest = np.full(b, np.inf)  # a sine's smallest max |α − α_ref| over the evaluated iterates [deg] …
+    closest_theta = theta.copy()  # … and that iterate
+
+    def record(ks, val, aux, th):
+        deg = np.asarray(aux.track_deg, float)
+        better = np.isfinite(deg) & (deg < closest[ks])
+        closest[ks[better]], closest_theta[ks[better]] = deg[better], np.asarray(th)[better]
         for m, k in enumerate(ks):
-            for name, v in (("loss", val), ("settle", aux.settle), ("overshoot", aux.overshoot)):
+            for name, v in (("loss", val), ("settle", aux.settle), ("overshoot", aux.overshoot),
+                            ("track_deg", aux.track_deg)):
                 hist[k][name].append(float(v[m]))
 
     bar = Progress(cfg.max_iter, "crossing (input space)", " it", quiet=quiet)
@@ -197,20 +207,25 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: InputSpaceConfig = InputSp
     if adam_iter > 0:
         theta, success, iters, best, _ = _lanes.descend(
             theta, jax.vmap(opt.init)(jnp.asarray(theta)), np.ones(b, bool), adam_step, adam_iter,
-            lambda ks, it, val, aux: record(ks, val, aux), lambda it, succ: it < adam_iter and progress(succ))
+            lambda ks, it, val, aux, th: record(ks, val, aux, th),
+            lambda it, succ: it < adam_iter and progress(succ))
         theta = np.where(success[:, None, None], theta, best)  # LM from each failed task's best Adam iterate
     else:  # LM from the start (a continuation, ``restarts``): iteration 0 is a forward check
         val, aux = evaluate(np.arange(b), theta)
-        record(np.arange(b), val, aux)
+        record(np.arange(b), val, aux, theta)
         success, iters = np.asarray(aux.success, bool), np.zeros(b, int)
     adam_steps = iters.copy()
     if not success.all() and cfg.max_iter > adam_iter:
         theta, lm_ok, lm_stop = _lm.run(theta, ~success, _lanes.over(jac_fn, batch, b, LM_LANES), evaluate,
                                         adam_iter, cfg.max_iter,
-                                        lambda ks, it, acc, val, aux: record(ks, val, aux),
+                                        lambda ks, it, acc, val, aux, th: record(ks, val, aux, th),
                                         lambda it, succ: progress(success | succ, " (LM)"))
         iters = np.where(success, iters, lm_stop)
         success = success | lm_ok
+    # A sine that did not get within track_stop of its tolerance returns the iterate closest to the
+    # sine by the goal's own measure, max |α − α_ref|, which need not be the one of lowest loss.
+    sine = np.array([int(t.kind) == TRACK_SINE for t in tasks]) & ~success & np.isfinite(closest)
+    theta = np.where(sine[:, None, None], closest_theta, theta)
     bar.update(cfg.max_iter - bar.done)
     bar.close()
     wall = time.perf_counter() - t0
@@ -220,6 +235,10 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: InputSpaceConfig = InputSp
 
 RESTART_W_END = 0.1
 """``w_end`` of the terminal-term restart (``restarts``)."""
+
+
+SINE_RESTART_U_FRAC = 0.98
+"""The cap of a sine's restart (``restarts``): the planner's default before headroom was kept."""
 
 
 class Attempt(NamedTuple):
@@ -243,8 +262,10 @@ def refit(theta: Array, cfg_from: InputSpaceConfig, cfg_to: InputSpaceConfig) ->
 
 
 def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
-    """The tries ``input_task`` makes on a task, in turn, until one succeeds: ``cfg``; then, rest to
-    rest (and if ``cfg.restarts``), three restarts:
+    """The tries ``input_task`` makes on a task, in turn, until one succeeds: ``cfg``; then, if
+    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` one restart: its
+    final iterate continued by Levenberg–Marquardt (``cfg.max_iter // 2`` steps) with that cap, less
+    headroom for the feedback in exchange for the goal; and, rest to rest, three restarts:
 
     1. ``cfg`` with the terminal term (``w_end = RESTART_W_END``), from the first guess;
     2. a continuation of 1: its final iterate refitted to twice the bumps, the same loss,
@@ -256,8 +277,13 @@ def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
     continuation finishes a try that ended near its goal with its loss still falling
     (``docs/algorithms.md``, "Restarts").
     """
-    if int(task.kind) != REST_TO_REST or not cfg.restarts:
+    if not cfg.restarts:
         return [Attempt(cfg)]
+    if int(task.kind) != REST_TO_REST:
+        if cfg.u_frac >= SINE_RESTART_U_FRAC:
+            return [Attempt(cfg)]
+        return [Attempt(cfg), Attempt(cfg._replace(u_frac=SINE_RESTART_U_FRAC, adam_iter=0,
+                                                   max_iter=max(1, cfg.max_iter // 2), restarts=False), 0)]
     terminal = cfg._replace(w_end=RESTART_W_END, restarts=False)
     return [Attempt(cfg), Attempt(terminal),
             Attempt(terminal._replace(basis=2 * cfg.basis, adam_iter=0, max_iter=max(1, cfg.max_iter // 2)), 1),
