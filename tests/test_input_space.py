@@ -340,9 +340,8 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
     assert [input_space.restarts(task, cfg._replace(max_iter=m))[2].config.max_iter for m in (1, 100)] == [1, 50]
     sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
     assert input_space.restarts(sine, cfg) == [(cfg, None)]  # a cap of 0.98 already
-    robust = cfg._replace(u_frac=0.85, max_iter=800)  # a sine with headroom: then its final θ at 0.98
-    assert input_space.restarts(sine, robust) == [
-        (robust, None), (robust._replace(u_frac=0.98, adam_iter=0, max_iter=400, restarts=False), 0)]
+    robust = cfg._replace(u_frac=0.85, max_iter=800)  # a sine with headroom: then the first guess at 0.98
+    assert input_space.restarts(sine, robust) == [(robust, None), (robust._replace(u_frac=0.98, restarts=False), None)]
     seen, starts = [], []
 
     def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):

@@ -263,9 +263,9 @@ def refit(theta: Array, cfg_from: InputSpaceConfig, cfg_to: InputSpaceConfig) ->
 
 def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
     """The tries ``input_task`` makes on a task, in turn, until one succeeds: ``cfg``; then, if
-    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` one restart: its
-    final iterate continued by Levenberg–Marquardt (``cfg.max_iter // 2`` steps) with that cap, less
-    headroom for the feedback in exchange for the goal; and, rest to rest, three restarts:
+    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` one restart: ``cfg``
+    from the first guess with that cap, less headroom for the feedback in exchange for the goal (its
+    final iterate at the lower cap lies in another basin); and, rest to rest, three restarts:
 
     1. ``cfg`` with the terminal term (``w_end = RESTART_W_END``), from the first guess;
     2. a continuation of 1: its final iterate refitted to twice the bumps, the same loss,
@@ -282,8 +282,7 @@ def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
     if int(task.kind) != REST_TO_REST:
         if cfg.u_frac >= SINE_RESTART_U_FRAC:
             return [Attempt(cfg)]
-        return [Attempt(cfg), Attempt(cfg._replace(u_frac=SINE_RESTART_U_FRAC, adam_iter=0,
-                                                   max_iter=max(1, cfg.max_iter // 2), restarts=False), 0)]
+        return [Attempt(cfg), Attempt(cfg._replace(u_frac=SINE_RESTART_U_FRAC, restarts=False))]
     terminal = cfg._replace(w_end=RESTART_W_END, restarts=False)
     return [Attempt(cfg), Attempt(terminal),
             Attempt(terminal._replace(basis=2 * cfg.basis, adam_iter=0, max_iter=max(1, cfg.max_iter // 2)), 1),
