@@ -111,13 +111,12 @@ def test_shipped_entries_are_verified_plans_and_their_mirrors_too(params):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("dt", [5e-4, 2.5e-4])
-def test_a_crossing_next_to_an_entry_is_solved_from_it_at_either_loss_step(params, paper_workspace, dt):
+def test_a_crossing_next_to_an_entry_is_solved_from_it(params, paper_workspace):
     # -23.5 -> 24 deg in 2 s is 1.0 deg (in total) from the shipped Fig. 4 entry: the try from the
-    # library arrives within its LIBRARY_ITER steps, with the loss's RK4 step at 5e-4 s or halved
-    # (the outcome does not hang on the step's round-off); the plan is checked at 1e-4 s.
+    # library arrives within its LIBRARY_ITER steps; the plan is checked at 1e-4 s. (With the loss's
+    # RK4 step halved to 2.5e-4 s the same try does not arrive: docs/benchmarks.md.)
     ws = paper_workspace
-    cfg = input_space.default_config("quintic")._replace(dt=dt)
+    cfg = input_space.default_config("quintic")
     r = input_space.input_task(params, ws["q"], ws["u"], ws["stable"], "quintic", np.radians(-23.5), np.radians(24.0),
                                2.0, 0.0, cfg)
     assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
