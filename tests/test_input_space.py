@@ -402,3 +402,20 @@ def test_make_task_rejects_bad_input(params):
         input_space.make_task(params, straight_far, q, 1.0)
     with pytest.raises(planning.PlanningError, match="frequency"):
         input_space.make_sine_task(params, q, jnp.zeros(3), 0.1, 0.0, 1.0)
+
+
+def test_a_sine_that_met_its_goal_short_of_track_stop_is_not_restarted(params, fig4):
+    # The sine restart is for a missed goal (track_tol_deg), not for a run that stopped short of
+    # track_stop with an iterate inside the tolerance; a move is never judged by track_deg.
+    from dejax.planning.input_space._tasks import _sine_goal_met
+
+    task, theta = fig4
+    sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    cfg = input_space.InputSpaceConfig(track_tol_deg=0.25, track_stop=0.2)
+
+    def res(track):
+        return input_space.InputSpaceResult(theta, False, 3, 0, {"loss": np.ones(3), "track_deg": np.array(track)}, 1.0)
+
+    assert _sine_goal_met(sine, res([0.4, 0.24, 0.3]), cfg)
+    assert not _sine_goal_met(sine, res([0.4, 0.26, 0.3]), cfg)
+    assert not _sine_goal_met(task, res([0.0, 0.0, 0.0]), cfg)

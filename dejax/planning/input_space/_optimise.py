@@ -263,7 +263,8 @@ def refit(theta: Array, cfg_from: InputSpaceConfig, cfg_to: InputSpaceConfig) ->
 
 def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
     """The tries ``input_task`` makes on a task, in turn, until one succeeds: ``cfg``; then, if
-    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` one restart: ``cfg``
+    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` that misses its goal
+    (``track_tol_deg``, not merely ``track_stop``) one restart: ``cfg``
     from the first guess with that cap, less headroom for the feedback in exchange for the goal (its
     final iterate at the lower cap lies in another basin); and, rest to rest, three restarts:
 

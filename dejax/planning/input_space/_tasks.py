@@ -231,11 +231,18 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
                 iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
                 if n == 0 or r.success:
                     chosen[i] = (r, c)
-            pending = [i for i, r in zip(pending, out) if not r.success]
+            pending = [i for i, r in zip(pending, out) if not (r.success or _sine_goal_met(tasks[i], r, c))]
             if not pending:
                 break
     return [_input_result(p, t, res, c, int(n), float(w), dt, g)
             for t, (res, c), n, w, g in zip(tasks, chosen, iterations, wall, labels)]
+
+
+def _sine_goal_met(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig) -> bool:
+    """A sine whose optimisation stopped short of ``track_stop`` but whose result (its iterate closest
+    to the sine) meets the goal itself, ``track_tol_deg``: it needs no restart."""
+    track = np.asarray(res.history.get("track_deg", []), float)
+    return int(task.kind) == TRACK_SINE and track.size > 0 and float(np.nanmin(track)) <= cfg.track_tol_deg
 
 
 def _input_result(p: Params, task: Task, res: InputSpaceResult, cfg: InputSpaceConfig, iterations: int,
