@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import pathlib
 import time
 
 import jax
@@ -38,3 +40,14 @@ def interleaved_medians(ways, rounds: int) -> tuple[dict, dict]:
                 last[key] = jax.block_until_ready(fn())
                 times[key].append(time.perf_counter() - t0)
     return {key: float(np.median(v)) for key, v in times.items()}, last
+
+
+def write_outputs(stem: str, lines: list[str], data) -> None:
+    """Print the table ``lines`` and write it to ``STEM.txt`` and ``data`` to ``STEM.json``."""
+    text = "\n".join(lines)
+    print(text)
+    out = pathlib.Path(stem)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pathlib.Path(str(out) + ".txt").write_text(text + "\n")
+    pathlib.Path(str(out) + ".json").write_text(json.dumps(data, indent=1) + "\n")
+    print(f"wrote {out}.txt and {out}.json")

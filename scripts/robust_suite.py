@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import pathlib
 import time
 
 import numpy as np
+from _bench import write_outputs
 from bench_refine import suite
 
 import dejax
@@ -87,13 +86,7 @@ def main():
         lines.append(f"{c}: {len(ok)}/{len(sel)} planned; {at99}/{len(sel)} at >= 99 % under the default setting; "
                      f"lowest {min((e['tvlqr_default'] for e in ok), default=float('nan')):.1%}; nominal 100 %: "
                      f"{sum(e['tvlqr_nominal'] == 1.0 for e in ok)}/{len(sel)}")
-    text = "\n".join(lines)
-    print(text)
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    pathlib.Path(str(out) + ".txt").write_text(text + "\n")
-    pathlib.Path(str(out) + ".json").write_text(json.dumps(rows, indent=1) + "\n")
-    print(f"wrote {out}.txt and {out}.json")
+    write_outputs(args.out, lines, rows)
 
 
 if __name__ == "__main__":

@@ -111,6 +111,29 @@ def test_rollout_matches_solve_ivp(params, fig4):
     assert err.max() < 1e-6
 
 
+
+def test_segments_from_the_rollouts_own_states_stitch_into_the_rollout(params, fig4):
+    # Multiple shooting's building block: 8 segments of the Fig. 4 rollout, each started from the
+    # rollout's own state at its start, stitch into that rollout (to 1e-9 relative: they are the same
+    # RK4 steps, only the start time is k·n·dt instead of the sum of n·k steps of dt), and the
+    # residuals of the stitched samples are those of the rollout.
+    task, theta = fig4
+    cfg = input_space.InputSpaceConfig()
+    steps, segs = 4000, 8
+    n, dt = steps // segs, float(task.duration) / steps
+    whole = input_space.rollout(params, task, theta, cfg, steps)
+    x = np.concatenate([np.asarray(whole.q), np.asarray(whole.qd)], axis=1)
+    ends, xs = jax.vmap(lambda x0, t0: input_space.segment(params, task, theta, cfg, x0, t0, dt, n))(
+        jnp.asarray(x[::n][:segs]), jnp.arange(segs) * n * dt)
+    stitched = np.concatenate([np.asarray(xs).reshape(steps, 7), np.asarray(ends)[-1:]])
+    scale = np.abs(x).max(axis=0)
+    assert (np.abs(stitched[:, :6] - x) / scale).max() < 1e-9
+    assert np.abs(stitched[:, 6] - np.asarray(whole.t)).max() < 1e-12
+    r_whole, _ = input_space.residuals(params, task, theta, cfg, steps)
+    r_stitched, _ = input_space.rollout_residuals(task, theta, cfg, input_space.samples(params, task, theta, cfg,
+                                                                                        jnp.asarray(stitched)))
+    assert np.abs(np.asarray(r_stitched) - np.asarray(r_whole)).max() < 1e-6 * np.abs(np.asarray(r_whole)).max()
+
 def test_plan_is_dynamically_consistent(params, fig4):
     # The plan's u (inverse dynamics of the sampled q, q̇, q̈) equals the planned u(t) to 1e-9 û;
     # eq. (6) holds to 1e-8 relative; u from 6th-order differences of q alone agrees to 1e-6 û.

@@ -29,6 +29,7 @@ from ._objective import (
     end_tolerance,
     loss,
     residuals,
+    rollout_residuals,
 )
 from ._optimise import (
     LANES,
@@ -60,6 +61,8 @@ from ._parametrization import (
     make_sine_task,
     make_task,
     rollout,
+    samples,
+    segment,
     sine_task,
 )
 from ._tasks import (
@@ -77,11 +80,11 @@ from ._tasks import (
 )
 
 __all__ = [
-    "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "LANES", "LM_LANES",
+    "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "rollout_residuals", "LANES", "LM_LANES",
     "RESTART_W_END", "SINE_RESTART_U_FRAC", "Attempt", "InputSpaceResult", "optimise", "optimise_batch", "refit", "restarts", "stack",
     "PULL_PEAK", "REST_TO_REST", "ROBUST_U_FRAC", "SINE_TRACK_STOP",
     "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
-    "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout",
+    "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "samples", "segment",
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
     "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "Crossing", "Guess", "FIRST_GUESS",
     "library_config",

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from ...model import Array, Params
+from ...simulate import Rollout
 from ._parametrization import (
     _Q_SCALE,
     _V_SCALE,
@@ -56,7 +57,11 @@ def residuals(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps:
     ``r`` stacks the scaled settle errors (weighted so that their squares average over the
     window), the α overshoot and backwards motion per sample, and ``√w_reg θ``.
     """
-    r = rollout(p, task, theta, cfg, steps)
+    return rollout_residuals(task, theta, cfg, rollout(p, task, theta, cfg, steps))
+
+
+def rollout_residuals(task: Task, theta: Array, cfg: InputSpaceConfig, r: Rollout) -> tuple[Array, LossAux]:
+    """``residuals`` of a given rollout ``r`` of θ (its samples evenly spaced over ``[0, T]``)."""
     n = r.t.shape[0]
     rest = (task.kind == REST_TO_REST).astype(float)
     w = (r.t >= (1.0 - cfg.settle) * task.duration).astype(float)

@@ -276,24 +276,38 @@ PULL_PEAK = 1.4
 """The first guess's peak logit of the pulling DEA (σ = 0.80, so u ≈ 0.78 û)."""
 
 
-def rollout(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps: int) -> simulate.Rollout:
-    """RK4 rollout of eq. (1) from (q_start, qd_start) under u(t), u evaluated at every stage time.
+def segment(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, x0: Array, t0: Array, dt: float,
+            steps: int) -> tuple[Array, Array]:
+    """RK4 integration of eq. (1) under u(t) from the state ``x0 = [q, q̇]`` (f64[6]) at time ``t0`` [s],
+    ``steps`` steps of ``dt`` [s], u evaluated at every stage time.
 
     Returns:
-        A ``simulate.Rollout`` on ``steps + 1`` samples; ``u`` is u(t) at the samples.
+        ``(x_end, xs)``: the final ``[q, q̇, t]``, f64[7], and the ``steps`` samples before it
+        (the first is ``[x0, t0]``), f64[steps, 7].
     """
-    dt = task.duration / steps
-
     def f(x):  # x = [q, q̇, t]
         return jnp.concatenate([simulate.plant_rhs(p, x[:6], inputs(p, task, theta, cfg, x[6])), jnp.ones(1)])
 
     def step(x, _):
         return simulate.rk4_step(f, x, dt), x
 
-    x0 = jnp.concatenate([task.q_start, task.qd_start, jnp.zeros(1)])
     # Checkpointed and not unrolled: storing the residuals costs more than recomputing them, and
     # unrolling slows both the step and its compilation (docs/benchmarks.md).
-    xN, xs = jax.lax.scan(jax.checkpoint(step), x0, None, length=steps)
-    xs = jnp.concatenate([xs, xN[None]])
+    return jax.lax.scan(jax.checkpoint(step), jnp.concatenate([x0, jnp.reshape(t0, (1,))]), None, length=steps)
+
+
+def rollout(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps: int) -> simulate.Rollout:
+    """RK4 rollout of eq. (1) from (q_start, qd_start) under u(t), u evaluated at every stage time.
+
+    Returns:
+        A ``simulate.Rollout`` on ``steps + 1`` samples; ``u`` is u(t) at the samples.
+    """
+    x0 = jnp.concatenate([task.q_start, task.qd_start])
+    xN, xs = segment(p, task, theta, cfg, x0, jnp.zeros(()), task.duration / steps, steps)
+    return samples(p, task, theta, cfg, jnp.concatenate([xs, xN[None]]))
+
+
+def samples(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, xs: Array) -> simulate.Rollout:
+    """The ``simulate.Rollout`` of states ``[q, q̇, t]`` (f64[N, 7], as ``segment`` gives them), with u(t)."""
     u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
     return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)

@@ -207,15 +207,20 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     chosen: list = [None] * len(tasks)
     labels = [FIRST_GUESS] * len(tasks)
     iterations, wall = np.zeros(len(tasks), int), np.zeros(len(tasks))
+
+    def run(ks: list[int], c: InputSpaceConfig, theta0) -> list[InputSpaceResult]:
+        """Optimise the tasks ks with c, adding to their totals of steps and time."""
+        out = optimise_batch(p, [tasks[i] for i in ks], c, theta0, quiet=quiet)
+        for i, r in zip(ks, out):
+            iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+        return out
+
     for (_, cfg, _), members in groups.items():
-        pending, attempts = members, restarts(tasks[members[0]], cfg)
+        attempts = restarts(tasks[members[0]], cfg)
         guesses = {i: g for i in members if (g := warm_start(tasks[i], cfg, library)) is not None}
         for c in dict.fromkeys(g.config for g in guesses.values()):  # first, LM from the nearest entry
             ks = [i for i, g in guesses.items() if g.config == c]
-            out = optimise_batch(p, [tasks[i] for i in ks], c, np.stack([guesses[i].theta for i in ks]),
-                                 quiet=quiet)
-            for i, r in zip(ks, out):
-                iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+            for i, r in zip(ks, run(ks, c, np.stack([guesses[i].theta for i in ks]))):
                 if r.success:
                     chosen[i], labels[i] = (r, c), guesses[i].label
         pending = [i for i in members if chosen[i] is None]
@@ -225,15 +230,12 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
                 break
             theta0 = None if warm is None else np.stack([refit(final[warm][i], attempts[warm].config, c)
                                                          for i in pending])
-            out = optimise_batch(p, [tasks[i] for i in pending], c, theta0, quiet=quiet)
+            out = run(pending, c, theta0)
             final.append({i: r.theta for i, r in zip(pending, out)})
             for i, r in zip(pending, out):
-                iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
                 if n == 0 or r.success:
                     chosen[i] = (r, c)
             pending = [i for i, r in zip(pending, out) if not (r.success or _sine_goal_met(tasks[i], r, c))]
-            if not pending:
-                break
     return [_input_result(p, t, res, c, int(n), float(w), dt, g)
             for t, (res, c), n, w, g in zip(tasks, chosen, iterations, wall, labels)]
 
