@@ -12,14 +12,17 @@ then checked at the fine step.
 
 The segment starts are set on a quasi-static path, with velocities by differences: by default the
 band's centre equilibria (static input nearest the middle of U) at stations qx of a minimum-jerk
-blend between the end poses (``centre_path``); with ``--path workspace``, the workspace's feasible
-equilibria nearest the middle of U at the blend's α (``workspace_path``).
+blend between the end poses, on 41 stations with a guard against solves that fail
+(``centre_path``); with ``--path starts``, the same centre solved at the segment starts alone
+(``starts_path``); with ``--path workspace``, the workspace's feasible equilibria nearest the middle
+of U at the blend's α (``workspace_path``). Every evaluation, the Jacobian's included, also runs the
+single-shooting rollout of θ for the success test.
 
 The baseline in the same run is the planner's first try from its first guess
 (``input_space.optimise``: Adam, then LM), without restarts or library.
 
     python scripts/bench_multiple_shooting.py --workspace W.h5 [--quintic -24.27 24.27]
-        [--duration 2] [--segments 8] [--path centre|workspace] [--defect-weight 1] [--max-steps 300] [--dt 5e-4]
+        [--duration 2] [--segments 8] [--path centre|starts|workspace] [--defect-weight 1] [--max-steps 300] [--dt 5e-4]
         [--out data/bench_multiple_shooting]
 
 Writes ``OUT.txt`` and ``OUT.json``.
@@ -74,6 +77,18 @@ def centre_path(p, task, times, stations=41):
     q[0], q[-1] = np.asarray(task.q_start), np.asarray(task.q_end)
     q = np.stack([np.interp(s, s[good], col[good]) for col in q.T], axis=1)
     return _states(task, s, q, times)
+
+
+def starts_path(p, task, times):
+    """Quasi-static states ``[q, q̇]`` at the normalised times, f64[n, 6]: the band's centre equilibrium
+    at the station qx of a minimum-jerk blend between the end poses, solved at each time from the
+    blend's (qy, α), the velocity by differentiating that solve in time (no guard)."""
+    def q_at(s):
+        q = task.q_start + (task.q_end - task.q_start) * _minimum_jerk(s)
+        return _centre_point(p, q[0], jnp.stack([q[1], q[2]]))[0]
+
+    s = jnp.asarray(times)
+    return np.asarray(jnp.concatenate([jax.vmap(q_at)(s), jax.vmap(jax.jacfwd(q_at))(s) / task.duration], axis=1))
 
 
 def workspace_path(p, task, ws, times, stations=41, window_deg=1.0):
@@ -133,7 +148,8 @@ def multiple_shooting(p, task, ws, cfg, segments, weight, max_steps, path):
     ev = jax.jit(jax.vmap(res))
     theta0 = np.asarray(input_space.initial_theta(p, task, cfg))
     times = np.arange(1, segments) * n / steps
-    x0 = centre_path(p, task, times) if path == "centre" else workspace_path(p, task, ws, times)
+    x0 = {"centre": lambda: centre_path(p, task, times), "starts": lambda: starts_path(p, task, times),
+          "workspace": lambda: workspace_path(p, task, ws, times)}[path]()
     z0 = np.concatenate([theta0.ravel(), (x0 / STATE_SCALE).ravel()])[None]
     t0 = time.perf_counter()
     jax.block_until_ready((jac(jnp.asarray(z0)), ev(jnp.asarray(z0))))
@@ -160,15 +176,15 @@ def multiple_shooting(p, task, ws, cfg, segments, weight, max_steps, path):
     z, ok, stop = lm.run(z0, np.ones(1, bool), jacobian, evaluate, 0, max_steps, record)
     wall = time.perf_counter() - t0
     theta = z[0, : 2 * cfg.basis].reshape(2, cfg.basis)
-    crossed = next((h["step"] for h in history if h["single_shooting_loss"] < CROSSED_LOSS), None)
+    crossed = next((h["step"] for h in history if h["accepted"] and h["single_shooting_loss"] < CROSSED_LOSS), None)
     return {"method": f"multiple shooting, {segments} segments, w {weight:g}, {path} path", "success": bool(ok[0]),
             "steps": int(stop[0]), "wall_s": wall, "compile_s": compile_s, "first_crossing_step": crossed,
             "fine_step_arrives": fine_check(p, task, theta, cfg), "history": history}
 
 
 CROSSED_LOSS = 1e4
-"""A single-shooting loss below this means the rollout of θ alone has crossed (on Fig. 4 the
-not-crossed plateau lies near 4e4; ``docs/benchmarks.md``)."""
+"""A single-shooting loss below this counts as the rollout of θ alone having crossed: it lies below
+the loss of a rollout that stays on the starting side (``docs/benchmarks.md``)."""
 
 
 def fine_check(p, task, theta, cfg):
@@ -181,10 +197,11 @@ def single_shooting(p, task, cfg):
     """The planner's first try (Adam, then LM), timed; a dict of the outcome."""
     input_space.optimise(p, task, cfg._replace(adam_iter=1, max_iter=2))  # compile, untimed
     r = input_space.optimise(p, task, cfg)
-    crossed = next((i for i, v in enumerate(r.history["loss"]) if v < CROSSED_LOSS), None)
+    loss = np.asarray(r.history["loss"], float)
+    crossed = next((i for i, v in enumerate(loss) if v < CROSSED_LOSS), None)
     return {"method": "single shooting (the planner's first try)", "success": bool(r.success),
             "steps": int(r.iterations), "wall_s": float(r.wall_time_s), "first_crossing_step": crossed,
-            "fine_step_arrives": fine_check(p, task, r.theta, cfg)}
+            "fine_step_arrives": fine_check(p, task, r.theta, cfg), "loss_history": loss.tolist()}
 
 
 def main():
@@ -196,8 +213,8 @@ def main():
     ap.add_argument("--segments", type=int, default=8)
     ap.add_argument("--defect-weight", type=float, default=1.0)
     ap.add_argument("--max-steps", type=int, default=300)
-    ap.add_argument("--path", choices=("centre", "workspace"), default="centre",
-                    help="the segment starts' quasi-static path (centre_path or workspace_path)")
+    ap.add_argument("--path", choices=("centre", "starts", "workspace"), default="centre",
+                    help="the segment starts' quasi-static path (centre_path, starts_path or workspace_path)")
     ap.add_argument("--dt", type=float, default=5e-4, help="the loss's RK4 step [s]")
     ap.add_argument("--skip-single", action="store_true", help="no single-shooting baseline")
     ap.add_argument("--out", default="data/bench_multiple_shooting")

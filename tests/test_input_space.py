@@ -111,7 +111,6 @@ def test_rollout_matches_solve_ivp(params, fig4):
     assert err.max() < 1e-6
 
 
-
 def test_segments_from_the_rollouts_own_states_stitch_into_the_rollout(params, fig4):
     # Multiple shooting's building block: 8 segments of the Fig. 4 rollout, each started from the
     # rollout's own state at its start, stitch into that rollout (to 1e-9 relative: they are the same
@@ -119,7 +118,7 @@ def test_segments_from_the_rollouts_own_states_stitch_into_the_rollout(params, f
     # residuals of the stitched samples are those of the rollout.
     task, theta = fig4
     cfg = input_space.InputSpaceConfig()
-    steps, segs = 4000, 8
+    steps, segs = 4008, 8  # 0.6 T, the settle window's edge, falls between samples
     n, dt = steps // segs, float(task.duration) / steps
     whole = input_space.rollout(params, task, theta, cfg, steps)
     x = np.concatenate([np.asarray(whole.q), np.asarray(whole.qd)], axis=1)
@@ -133,6 +132,7 @@ def test_segments_from_the_rollouts_own_states_stitch_into_the_rollout(params, f
     r_stitched, _ = input_space.rollout_residuals(task, theta, cfg, input_space.samples(params, task, theta, cfg,
                                                                                         jnp.asarray(stitched)))
     assert np.abs(np.asarray(r_stitched) - np.asarray(r_whole)).max() < 1e-6 * np.abs(np.asarray(r_whole)).max()
+
 
 def test_plan_is_dynamically_consistent(params, fig4):
     # The plan's u (inverse dynamics of the sampled q, q̇, q̈) equals the planned u(t) to 1e-9 û;
@@ -174,9 +174,10 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     # The two input-space rows of `dejax reproduce` (tasks, θ and configs as its fig4_input.h5 and
     # fig5_input.h5 store them; copied into tests/reproduce_input_plans.json), re-planned at 1e-4 s:
     # u in U at every sample, and inside the planner's band [u_floor û, u_frac û] on the plateau
-    # (the headroom left for feedback); Fig. 4 arrives at q_end at rest (−24.27° → +24.27°); Fig. 5
-    # keeps α within 0.25° of 24° sin(πt) (0.206° measured); the PFL closed loop (saturation on)
-    # tracks each to < 1e-7 (m, rad; measured 4.5e-8 and 1.5e-9).
+    # (the headroom left for feedback); Fig. 4 arrives at q_end at rest (−24.27° → +24.27°) with the
+    # headroom cap ROBUST_U_FRAC; Fig. 5 keeps α within 0.25° of 24° sin(πt), planned at
+    # SINE_RESTART_U_FRAC (at the headroom cap it used more than SINE_PLAN_SHARE of the tolerance);
+    # the PFL closed loop (saturation on) tracks each to < 1e-7 (m, rad).
 
     d = json.loads(REPRODUCE_FILE.read_text())[case]
     task, theta, cfg = input_space.plan_record(d["task"], d["theta"], d["config"])
@@ -184,7 +185,7 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     assert bool(planning.feasibility(params, pl).feasible)
     u, t = np.asarray(pl.u), np.asarray(pl.t) / float(task.duration)
     plateau = (t >= cfg.ramp) & (t <= 1.0 - cfg.ramp) if case == "fig4" else np.ones(t.shape, bool)
-    assert cfg.u_frac == input_space.ROBUST_U_FRAC
+    assert cfg.u_frac == (input_space.ROBUST_U_FRAC if case == "fig4" else input_space.SINE_RESTART_U_FRAC)
     assert u[plateau].min() >= (cfg.u_floor - 1e-9) * params.u_max  # u by inverse dynamics: round-off
     assert u.max() <= (cfg.u_frac + 1e-9) * params.u_max
     a = np.degrees(np.asarray(pl.q[:, 2]))
@@ -193,7 +194,8 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
         assert input_space.arrived(input_space.end_error(task, pl.q[-1], pl.qd[-1]), cfg)
     else:
         ref = np.degrees(np.asarray(input_space.alpha_reference(task, pl.t)))
-        assert a.max() > 23.5 and a.min() < -23.5 and np.abs(a - ref).max() <= cfg.track_tol_deg == 0.25
+        assert cfg.track_tol_deg == 0.25 and a.max() > 23.5 and a.min() < -23.5
+        assert np.abs(a - ref).max() <= cfg.track_tol_deg
     _, emax, _, u_ok = planning.track(params, pl, DT)
     assert emax < 1e-7 and u_ok
 
@@ -427,18 +429,35 @@ def test_make_task_rejects_bad_input(params):
         input_space.make_sine_task(params, q, jnp.zeros(3), 0.1, 0.0, 1.0)
 
 
-def test_a_sine_that_met_its_goal_short_of_track_stop_is_not_restarted(params, fig4):
-    # The sine restart is for a missed goal (track_tol_deg), not for a run that stopped short of
-    # track_stop with an iterate inside the tolerance; a move is never judged by track_deg.
-    from dejax.planning.input_space._tasks import _sine_goal_met
+def test_a_sine_restart_at_the_full_cap_keeps_the_result_closer_to_the_sine(params, fig4, monkeypatch):
+    # A sine planned with headroom (cap 0.85) is restarted at 0.98 when its result (its iterate
+    # closest to the sine) uses more than SINE_PLAN_SHARE of its tolerance, even inside the goal, and
+    # of the two results the one closer to the sine is kept, whatever the order; a result within
+    # that share is not restarted. A move is never judged by track_deg. optimise_batch and the final
+    # re-plan are stand-ins, so that only the chain's choice is tested.
+    from dejax.planning.input_space import _tasks
 
     task, theta = fig4
     sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
-    cfg = input_space.InputSpaceConfig(track_tol_deg=0.25, track_stop=0.2)
+    cfg = input_space.InputSpaceConfig(u_frac=0.85, track_tol_deg=0.25, track_stop=0.2)
+    share = input_space.SINE_PLAN_SHARE * cfg.track_tol_deg
 
     def res(track):
         return input_space.InputSpaceResult(theta, False, 3, 0, {"loss": np.ones(3), "track_deg": np.array(track)}, 1.0)
 
-    assert _sine_goal_met(sine, res([0.4, 0.24, 0.3]), cfg)
-    assert not _sine_goal_met(sine, res([0.4, 0.26, 0.3]), cfg)
-    assert not _sine_goal_met(task, res([0.0, 0.0, 0.0]), cfg)
+    assert _tasks._sine_close_enough(sine, res([0.4, share, 0.3]), cfg)
+    assert not _tasks._sine_close_enough(sine, res([0.4, share + 1e-3, 0.3]), cfg)
+    assert not _tasks._sine_close_enough(task, res([0.0, 0.0, 0.0]), cfg)
+    monkeypatch.setattr(_tasks, "_input_result", lambda p, t, r, c, *rest: (r, c))
+    for first, second, kept in ((0.2, 0.13, 0.98), (0.2, 0.22, 0.85), (0.1, None, 0.85)):
+        tries = []
+
+        def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
+            tries.append(c.u_frac)
+            track = first if c.u_frac == 0.85 else second
+            return [res([0.5, track]) for _ in ts]
+
+        monkeypatch.setattr(_tasks, "optimise_batch", fake_optimise_batch)
+        (r, c), = _tasks._solve(params, [sine], [cfg], 1e-4, True, ())
+        assert tries == ([0.85] if second is None else [0.85, input_space.SINE_RESTART_U_FRAC])
+        assert c.u_frac == kept and _tasks._sine_track_deg(r) == min(t for t in (first, second) if t is not None)

@@ -47,9 +47,10 @@ SINE_TOLERANCES = Tolerances(q=(3e-3, 3e-3, 5e-4), qd=(3e-1, 3e-1, 3e-1), integr
 than at rest (``Tolerances()``, where the at-rest test penalises chasing the angle noise), qx and
 qy 30 times looser, and the integral action so loosely weighted that it is all but off (a swing
 has no static offset to remove, and an integral wound up while the input is clipped throws the
-swing off). The filter's process noise on α̇ is 3 times ``Tolerances()``'s: a backbone whose
-stiffness differs from the model's bends the swing's α̇ away from the model's prediction, and a
-filter that trusts the model too much then lags the measured angle (``docs/execution.md``)."""
+swing off). The filter's process noise on α̇ (and so its prior on α̇) is 3 times ``Tolerances()``'s:
+a backbone whose stiffness differs from the model's bends the swing's α̇ away from the model's
+prediction, and a filter that trusts the model too much then lags the measured angle
+(``docs/execution.md``)."""
 
 
 CROSSING_TOLERANCES = Tolerances(q=(1e-3, 1e-3, 5e-3), qd=(1e-1, 1e-1, 5e-1), integral=1e-4)

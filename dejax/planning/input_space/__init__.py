@@ -35,6 +35,7 @@ from ._optimise import (
     LANES,
     LM_LANES,
     RESTART_W_END,
+    SINE_PLAN_SHARE,
     SINE_RESTART_U_FRAC,
     Attempt,
     InputSpaceResult,
@@ -81,7 +82,7 @@ from ._tasks import (
 
 __all__ = [
     "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "rollout_residuals", "LANES", "LM_LANES",
-    "RESTART_W_END", "SINE_RESTART_U_FRAC", "Attempt", "InputSpaceResult", "optimise", "optimise_batch", "refit", "restarts", "stack",
+    "RESTART_W_END", "SINE_PLAN_SHARE", "SINE_RESTART_U_FRAC", "Attempt", "InputSpaceResult", "optimise", "optimise_batch", "refit", "restarts", "stack",
     "PULL_PEAK", "REST_TO_REST", "ROBUST_U_FRAC", "SINE_TRACK_STOP",
     "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "samples", "segment",

@@ -61,7 +61,16 @@ def residuals(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps:
 
 
 def rollout_residuals(task: Task, theta: Array, cfg: InputSpaceConfig, r: Rollout) -> tuple[Array, LossAux]:
-    """``residuals`` of a given rollout ``r`` of θ (its samples evenly spaced over ``[0, T]``)."""
+    """``residuals`` of a given rollout ``r`` of θ.
+
+    Args:
+        task, theta, cfg: as ``residuals``.
+        r: the rollout on N samples evenly spaced over ``[0, T]``, the first at 0 and the last at T
+            (the arrival is judged on the last; the per-sample terms are weighted by ``1/√N``).
+
+    Returns:
+        ``(r, aux)`` as ``residuals``: the residual vector f64[M] and its ``LossAux``.
+    """
     n = r.t.shape[0]
     rest = (task.kind == REST_TO_REST).astype(float)
     w = (r.t >= (1.0 - cfg.settle) * task.duration).astype(float)

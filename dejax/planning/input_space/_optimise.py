@@ -241,6 +241,13 @@ SINE_RESTART_U_FRAC = 0.98
 """The cap of a sine's restart (``restarts``): the planner's default before headroom was kept."""
 
 
+SINE_PLAN_SHARE = 0.5
+"""The share of a sine's tolerance (``track_tol_deg``) its plan may use at a cap below
+``SINE_RESTART_U_FRAC``: a sine whose result ends farther from the sine is restarted at that cap
+(``restarts``), and the result closer to the sine is kept. The rest of the tolerance is all the
+feedback of a sampled controller has (the trade is measured in ``docs/execution.md``, §5)."""
+
+
 class Attempt(NamedTuple):
     """One try of ``input_task``'s restart chain (``restarts``).
 
@@ -263,10 +270,11 @@ def refit(theta: Array, cfg_from: InputSpaceConfig, cfg_to: InputSpaceConfig) ->
 
 def restarts(task: Task, cfg: InputSpaceConfig) -> list[Attempt]:
     """The tries ``input_task`` makes on a task, in turn, until one succeeds: ``cfg``; then, if
-    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` that misses its goal
-    (``track_tol_deg``, not merely ``track_stop``) one restart: ``cfg``
-    from the first guess with that cap, less headroom for the feedback in exchange for the goal (its
-    final iterate at the lower cap lies in another basin); and, rest to rest, three restarts:
+    ``cfg.restarts``, for a sine planned with a cap below ``SINE_RESTART_U_FRAC`` whose result ends
+    farther than ``SINE_PLAN_SHARE`` of its tolerance from the sine (``track_tol_deg``, not merely
+    ``track_stop``) one restart: ``cfg`` from the first guess with that cap, less headroom for the
+    feedback in exchange for precision (its final iterate at the lower cap lies in another basin),
+    of the two the result closer to the sine kept; and, rest to rest, three restarts:
 
     1. ``cfg`` with the terminal term (``w_end = RESTART_W_END``), from the first guess;
     2. a continuation of 1: its final iterate refitted to twice the bumps, the same loss,

@@ -276,10 +276,12 @@ PULL_PEAK = 1.4
 """The first guess's peak logit of the pulling DEA (σ = 0.80, so u ≈ 0.78 û)."""
 
 
-def segment(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, x0: Array, t0: Array, dt: float,
+def segment(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, x0: Array, t0: Array, dt: Array,
             steps: int) -> tuple[Array, Array]:
-    """RK4 integration of eq. (1) under u(t) from the state ``x0 = [q, q̇]`` (f64[6]) at time ``t0`` [s],
-    ``steps`` steps of ``dt`` [s], u evaluated at every stage time.
+    """RK4 integration of eq. (1) under u(t) from the state ``x0 = [q, q̇]`` (f64[6]) at the time ``t0``
+    [s], ``steps`` steps of ``dt`` [s], u evaluated at every stage time. The time is integrated with
+    the state (``ṫ = 1``), so a sample's time is ``t0`` plus the steps summed, equal to ``t0 + k dt``
+    to round-off. Jittable and vmappable over ``x0`` and ``t0``; ``steps`` is static (a Python int).
 
     Returns:
         ``(x_end, xs)``: the final ``[q, q̇, t]``, f64[7], and the ``steps`` samples before it
@@ -308,6 +310,8 @@ def rollout(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps: i
 
 
 def samples(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, xs: Array) -> simulate.Rollout:
-    """The ``simulate.Rollout`` of states ``[q, q̇, t]`` (f64[N, 7], as ``segment`` gives them), with u(t)."""
+    """The ``simulate.Rollout`` on N samples of the states ``xs = [q, q̇, t]``, f64[N, 7] (for example
+    ``segment``'s samples with its final state appended): t f64[N] [s], q and q̇ f64[N, 3], and the
+    planned u(t) [N] f64[N, 2]."""
     u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
     return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)

@@ -20,6 +20,7 @@ from ._library import warm_start
 from ._objective import end_error, end_tolerance
 from ._optimise import (
     PROGRAMS,
+    SINE_PLAN_SHARE,
     InputSpaceResult,
     _steps,
     optimise_batch,
@@ -233,18 +234,29 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
             out = run(pending, c, theta0)
             final.append({i: r.theta for i, r in zip(pending, out)})
             for i, r in zip(pending, out):
-                if n == 0 or r.success:
+                if n == 0 or r.success or _closer_to_sine(tasks[i], r, chosen[i][0]):
                     chosen[i] = (r, c)
-            pending = [i for i, r in zip(pending, out) if not (r.success or _sine_goal_met(tasks[i], r, c))]
+            pending = [i for i, r in zip(pending, out) if not (r.success or _sine_close_enough(tasks[i], r, c))]
     return [_input_result(p, t, res, c, int(n), float(w), dt, g)
             for t, (res, c), n, w, g in zip(tasks, chosen, iterations, wall, labels)]
 
 
-def _sine_goal_met(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig) -> bool:
-    """A sine whose optimisation stopped short of ``track_stop`` but whose result (its iterate closest
-    to the sine) meets the goal itself, ``track_tol_deg``: it needs no restart."""
+def _sine_track_deg(res: InputSpaceResult) -> float:
+    """A result's smallest max ``|α − α_ref|`` over its evaluated iterates [deg] (that of the iterate a
+    sine returns when it misses ``track_stop``); infinite when none was recorded."""
     track = np.asarray(res.history.get("track_deg", []), float)
-    return int(task.kind) == TRACK_SINE and track.size > 0 and float(np.nanmin(track)) <= cfg.track_tol_deg
+    return float(np.nanmin(track)) if np.isfinite(track).any() else float("inf")
+
+
+def _sine_close_enough(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig) -> bool:
+    """A sine whose optimisation stopped short of ``track_stop`` but whose result (its iterate closest
+    to the sine) uses at most ``SINE_PLAN_SHARE`` of its tolerance: it needs no restart."""
+    return int(task.kind) == TRACK_SINE and _sine_track_deg(res) <= SINE_PLAN_SHARE * cfg.track_tol_deg
+
+
+def _closer_to_sine(task: Task, res: InputSpaceResult, than: InputSpaceResult) -> bool:
+    """A sine's restart result lies closer to the sine than the result it would replace."""
+    return int(task.kind) == TRACK_SINE and _sine_track_deg(res) < _sine_track_deg(than)
 
 
 def _input_result(p: Params, task: Task, res: InputSpaceResult, cfg: InputSpaceConfig, iterations: int,
