@@ -681,7 +681,7 @@ def test_second_run_and_sigint_while_a_workspace_runs(tmp_path):
     Ctrl-C then stops the first within seconds: exit 130, one line, nothing under --out, the partial
     file kept, readable, with its resume record."""
     out = tmp_path / "w.h5"
-    cmd = [sys.executable, "-m", "dejax", "workspace", "--out", str(out), "--grid", "100", "100", "4096",
+    cmd = [sys.executable, "-m", "dejax", "workspace", "--out", str(out), "--grid", "100", "100", "16384",
            "--chunk-points", "640"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
