@@ -681,9 +681,12 @@ def test_second_run_and_sigint_while_a_workspace_runs(tmp_path):
     Ctrl-C then stops the first within seconds: exit 130, one line, nothing under --out, the partial
     file kept, readable, with its resume record."""
     out = tmp_path / "w.h5"
-    cmd = [sys.executable, "-m", "dejax", "workspace", "--out", str(out), "--grid", "100", "100", "16384",
+    cmd = [sys.executable, "-m", "dejax", "workspace", "--out", str(out), "--grid", "100", "100", "1024",
            "--chunk-points", "640"]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    # The job gets SIGINT's default disposition: a runner started in the background of a
+    # non-interactive shell ignores SIGINT, and Python would leave an inherited SIG_IGN in place.
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         first = proc.stderr.readline()  # the progress bar's first line: the chunk loop is running
         assert first.startswith("workspace ["), first
