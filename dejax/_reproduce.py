@@ -67,7 +67,8 @@ def _robustness_table(p: Params, results: list, samples: int, quiet: bool) -> li
             continue
         pl = r.plan
         plan = control.PlanSamples(pl.t, pl.q, pl.qd, pl.qdd, pl.u)
-        rates = [robustness.robustness(p, plan, r.task_record(), samples=samples, controller=c,
+        sched = robustness.design_for_task(p, plan, r.task_record())  # one design for both controllers' loops
+        rates = [robustness.robustness(p, plan, r.task_record(), samples=samples, controller=c, schedule=sched,
                                        parametrization=r.planner).success_rate for c in ("pfl", "tvlqr")]
         lines.append(f"  {label:44s} {par:>6s} {rates[0]:>7.1%} {rates[1]:>7.1%}")
     return lines

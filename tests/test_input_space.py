@@ -175,9 +175,9 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     # fig5_input.h5 store them; copied into tests/reproduce_input_plans.json), re-planned at 1e-4 s:
     # u in U at every sample, and inside the planner's band [u_floor û, u_frac û] on the plateau
     # (the headroom left for feedback); Fig. 4 arrives at q_end at rest (−24.27° → +24.27°) with the
-    # headroom cap ROBUST_U_FRAC; Fig. 5 keeps α within 0.25° of 24° sin(πt), planned at
-    # SINE_RESTART_U_FRAC (at the headroom cap it used more than SINE_PLAN_SHARE of the tolerance);
-    # the PFL closed loop (saturation on) tracks each to < 1e-7 (m, rad).
+    # headroom cap ROBUST_U_FRAC; Fig. 5 keeps α within 0.25° of 24° sin(πt), planned from its
+    # library entry at that entry's cap, within a fifth of the tolerance; the PFL closed loop
+    # (saturation on) tracks each to < 1e-7 (m, rad).
 
     d = json.loads(REPRODUCE_FILE.read_text())[case]
     task, theta, cfg = input_space.plan_record(d["task"], d["theta"], d["config"])
@@ -185,7 +185,8 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     assert bool(planning.feasibility(params, pl).feasible)
     u, t = np.asarray(pl.u), np.asarray(pl.t) / float(task.duration)
     plateau = (t >= cfg.ramp) & (t <= 1.0 - cfg.ramp) if case == "fig4" else np.ones(t.shape, bool)
-    assert cfg.u_frac == (input_space.ROBUST_U_FRAC if case == "fig4" else input_space.SINE_RESTART_U_FRAC)
+    sine_cap = [e.config.u_frac for e in input_space.shipped() if e.sine is not None and e.duration == 2.0]
+    assert cfg.u_frac == (input_space.ROBUST_U_FRAC if case == "fig4" else sine_cap[0])
     assert u[plateau].min() >= (cfg.u_floor - 1e-9) * params.u_max  # u by inverse dynamics: round-off
     assert u.max() <= (cfg.u_frac + 1e-9) * params.u_max
     a = np.degrees(np.asarray(pl.q[:, 2]))
@@ -195,7 +196,7 @@ def test_reproduce_crossings_are_feasible_reach_their_goal_and_are_tracked(param
     else:
         ref = np.degrees(np.asarray(input_space.alpha_reference(task, pl.t)))
         assert cfg.track_tol_deg == 0.25 and a.max() > 23.5 and a.min() < -23.5
-        assert np.abs(a - ref).max() <= cfg.track_tol_deg
+        assert np.abs(a - ref).max() <= 0.2 * cfg.track_tol_deg
     _, emax, _, u_ok = planning.track(params, pl, DT)
     assert emax < 1e-7 and u_ok
 

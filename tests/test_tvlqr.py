@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import h5py
 import jax
 import jax.numpy as jnp
@@ -75,9 +77,43 @@ def _numpy_lengths(p, q):
     return np.hypot(px - bx, py)
 
 
-def test_exported_schedule_run_by_an_independent_loop(tmp_path):
+def test_time_invariant_disturbance_filter_agrees_with_scipy_dare():
+    # The filter with an input disturbance, x⁺ = A x + B (u + d), d⁺ = d, measured y = q: on a
+    # constant system its gains tend to the steady-state Kalman gain of the dual Riccati equation.
+    x, Aa, Ba, _, _ = _equilibrium_system()
+    A, B = Aa[:6, :6], Ba[:6]
+    F = np.block([[A, B], [np.zeros((2, 6)), np.eye(2)]])
+    C = np.eye(3, 8)
+    tol = tv.Tolerances(disturbance_std=3e-5)
+    Qn = np.diag(np.concatenate([np.asarray(tol.process_std), [3e-5, 3e-5]]) ** 2)
+    Rm = np.diag(np.array([1e-5, 1e-5, 8.7e-4]) ** 2)
+    Pp = scipy.linalg.solve_discrete_are(F.T, C.T, Qn, Rm)  # the predicted covariance
+    Ls = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + Rm)
+    n = 4000
+    L = np.asarray(jax.jit(tv.kalman_gains)(jnp.broadcast_to(F, (n, 8, 8)), jnp.asarray(Qn), jnp.asarray(Rm),
+                                            jnp.asarray(Pp)))
+    assert np.max(np.abs(L[-1] - Ls) / (np.abs(Ls).max(axis=1, keepdims=True) + 1e-300)) < 1e-6
+    # The design builds that system: its gains are those of this filter from its prior (the
+    # measurement variance on q, the process variance on q̇ and on d).
+    m = 200
+    S = tv.design_tvlqr(P, (jnp.arange(m) * 1e-3, jnp.broadcast_to(x, (m, 6)), jnp.broadcast_to(U0, (m, 2))),
+                        rate_hz=1000.0, tolerances=tol, noise_std=(1e-5, 1e-5, 8.7e-4))
+    F = np.block([[np.asarray(S.A[0]), np.asarray(S.B[0])], [np.zeros((2, 6)), np.eye(2)]])
+    P0 = np.diag(np.concatenate([[1e-5, 1e-5, 8.7e-4], np.asarray(tol.process_std[3:]), [3e-5, 3e-5]]) ** 2)
+    want = np.asarray(tv.kalman_gains(jnp.broadcast_to(F, (m, 8, 8)), jnp.asarray(Qn), jnp.asarray(Rm), jnp.asarray(P0)))
+    got = np.concatenate([np.asarray(S.L), np.asarray(S.Ld)], axis=1)
+    assert np.max(np.abs(got - want)) <= 1e-9 * np.abs(want).max()
+    assert np.abs(np.asarray(S.Ld)).max() > 0
+    S0 = tv.design_tvlqr(P, make_plan(), rate_hz=1000.0)  # none by default
+    assert np.array_equal(np.asarray(S0.Ld), np.zeros((S0.L.shape[0], 2, 3)))
+
+
+@pytest.mark.parametrize("disturbance_std", [0.0, 3e-5])
+def test_exported_schedule_run_by_an_independent_loop(tmp_path, disturbance_std):
+    # On a plant 3 % stiffer than the law's model, so that the disturbance estimate has work to do.
     plan = make_plan()
-    S = tv.design_tvlqr(P, plan, rate_hz=1000.0, hold_s=0.05)
+    S = tv.design_tvlqr(P, plan, rate_hz=1000.0, hold_s=0.05, tolerances=tv.Tolerances(disturbance_std=disturbance_std))
+    plant = dataclasses.replace(P, E_beam=1.03 * P.E_beam)
     path = tmp_path / "T.h5"
     with h5py.File(path, "w") as f:
         rio.write_controller(f, S)
@@ -85,23 +121,42 @@ def test_exported_schedule_run_by_an_independent_loop(tmp_path):
         rio.write_controller(f, S)
     back = rio.read_controller(path)
     assert back.rate_hz == 1000.0 and np.array_equal(np.asarray(back.K), np.asarray(S.K))
-    lib = jax.jit(lambda: sm.sampled_closed_loop(P, sm.SampledTVLQR(P, back), S.x_ref[0]))()
+    assert np.array_equal(np.asarray(back.Ld), np.asarray(S.Ld))
+    lib = jax.jit(lambda: sm.sampled_closed_loop(plant, sm.SampledTVLQR(P, back), S.x_ref[0]))()
     # The lab's loop: NumPy law and filter from the file; the plant is the library's one-period map.
     with h5py.File(path, "r") as f:
         g = {k: f["controller"][k][()] for k in rio.SCHEDULE_FIELDS}
         rate, umax = float(f["controller"].attrs["rate_hz"]), float(f["controller"].attrs["u_max"])
-    step = jax.jit(lambda x, u: tv.period_map(P, x, u, 1.0 / rate, tv.substeps(rate)))
+    step = jax.jit(lambda x, u: tv.period_map(plant, x, u, 1.0 / rate, tv.substeps(rate)))
     x = np.asarray(S.x_ref[0])
-    xpred, s = g["x_ref"][0].copy(), np.zeros(2)
-    qs = [x[:3]]
+    xpred, dpred, s = g["x_ref"][0].copy(), np.zeros(2), np.zeros(2)
+    qs, ds = [x[:3]], []
     for k in range(len(g["t"]) - 1):
         xhat = xpred + g["L"][k] @ (x[:3] - xpred[:3])
-        u = np.clip(g["u_ff"][k] + g["K"][k] @ (g["x_ref"][k] - xhat) + g["Ki"][k] @ s, 0.0, umax)
+        dhat = dpred + g["Ld"][k] @ (x[:3] - xpred[:3])
+        u = np.clip(g["u_ff"][k] + g["K"][k] @ (g["x_ref"][k] - xhat) + g["Ki"][k] @ s - dhat, 0.0, umax)
         s = s + (g["l_ref"][k] - _numpy_lengths(P, xhat[:3])) / rate
-        xpred = g["x_pred"][k] + g["A"][k] @ (xhat - g["x_ref"][k]) + g["B"][k] @ (u - g["u_ff"][k])
+        xpred = g["x_pred"][k] + g["A"][k] @ (xhat - g["x_ref"][k]) + g["B"][k] @ (u + dhat - g["u_ff"][k])
+        dpred = dhat
         x = np.asarray(step(jnp.asarray(x), jnp.asarray(u)))
         qs.append(x[:3])
+        ds.append(dhat)
     assert np.max(np.abs(np.array(qs) - np.asarray(lib.q))) < 1e-10
+    assert (np.abs(np.array(ds)).max() > 1e-4 * P.u_max) == (disturbance_std > 0)
+
+
+def test_a_schedule_written_without_a_disturbance_gain_reads_as_none(tmp_path):
+    S = tv.design_tvlqr(P, make_plan(), rate_hz=1000.0)
+    path = tmp_path / "old.h5"
+    with h5py.File(path, "w") as f:
+        rio.write_controller(f, S)
+        del f["controller/Ld"]
+    back = rio.read_controller(path)
+    assert np.array_equal(np.asarray(back.Ld), np.zeros((S.L.shape[0], 2, 3)))
+    with h5py.File(path, "a") as f:
+        del f["controller/L"]
+    with pytest.raises(Exception, match=r"incomplete \(missing \['L'\]\)"):
+        rio.read_controller(path)
 
 
 def test_bad_rates():

@@ -28,7 +28,10 @@ here as well (``L``): measured ``y = q + noise``; predicted
 ``x_pred[k] = Φ(x_ref[k], u_ff[k])``; corrected ``x̂_k = x̂⁻_k + L_k (y_k − q̂⁻_k)``. A
 differentiated measurement would carry the position noise into the velocity amplified by
 ``1/T`` (at 1 kHz, 0.05° of angle noise is ≈ 1.2 rad/s of velocity noise); the filter uses
-the model to get the velocity from the positions and inputs instead.
+the model to get the velocity from the positions and inputs instead. With
+``Tolerances.disturbance_std > 0`` it also estimates an input disturbance ``d`` (the plant driven
+by ``u + d``, ``d`` a random walk): ``d̂_k = d̂⁻_k + Ld_k (y_k − q̂⁻_k)``, ``d̂⁻_{k+1} = d̂_k``,
+``u + d̂`` in the prediction, and the law subtracts ``d̂_k``.
 """
 
 from __future__ import annotations
@@ -82,6 +85,9 @@ class Tolerances:
         process_std: Kalman process noise per control period, on ``[q, q̇]``
             [m, m, rad, m/s, m/s, rad/s] (covers the model mismatch).
         measurement_floor: smallest measurement standard deviation the filter assumes [m, m, rad].
+        disturbance_std: random-walk standard deviation per control period of an input
+            disturbance ``d`` [N] that the filter estimates beside the state (the plant moves as
+            if driven by ``u + d``) and the law cancels; 0 for none.
     """
 
     q: tuple = (1e-4, 1e-4, 5e-3)
@@ -91,6 +97,7 @@ class Tolerances:
     terminal: float = 1.0
     process_std: tuple = (1e-7, 1e-7, 1e-6, 1e-3, 1e-3, 1e-2)
     measurement_floor: tuple = (1e-6, 1e-6, 1e-5)
+    disturbance_std: float = 0.0
 
 
 jax.tree_util.register_dataclass(Tolerances, data_fields=[], meta_fields=[f.name for f in
@@ -111,6 +118,8 @@ class GainSchedule:
         x_pred: ``Φ(x_ref[k], u_ff[k])``, the nominal state one period later, f64[N, 6].
         A, B: the ZOH linearisation of Φ at ``(x_ref[k], u_ff[k])``, f64[N, 6, 6] and f64[N, 6, 2].
         L: Kalman gain of the measurement update on ``y = q``, f64[N, 6, 3].
+        Ld: its gain on the input disturbance estimate ``d̂`` [N/m, N/rad], f64[N, 2, 3] (zero
+            without one: ``Tolerances.disturbance_std``).
         u_max: û [N] (the law clips to ``[0, û]``).
         rate_hz: controller rate f_c [Hz] (static).
     """
@@ -127,18 +136,25 @@ class GainSchedule:
     L: Array
     u_max: Array
     rate_hz: float = 1000.0
+    Ld: Array | None = None
+
+    def __post_init__(self):
+        if self.Ld is None and getattr(self.L, "ndim", 0) >= 2:  # no disturbance estimate: zero gains
+            object.__setattr__(self, "Ld", jnp.zeros(self.L.shape[:-2] + (2, 3)))
 
     @property
     def period(self) -> float:
         return 1.0 / self.rate_hz
 
-    def law(self, k: Array, xhat: Array, s: Array) -> Array:
-        """The input before clipping, ``u_ff[k] + K[k](x_ref[k] − x̂) + Ki[k] s`` [N]: f64[2]."""
-        return self.u_ff[k] + self.K[k] @ (self.x_ref[k] - xhat) + self.Ki[k] @ s
+    def law(self, k: Array, xhat: Array, s: Array, dhat: Array | None = None) -> Array:
+        """The input before clipping, ``u_ff[k] + K[k](x_ref[k] − x̂) + Ki[k] s − d̂`` [N]: f64[2]
+        (``d̂``: the filter's input disturbance estimate [N], zero if None)."""
+        u = self.u_ff[k] + self.K[k] @ (self.x_ref[k] - xhat) + self.Ki[k] @ s
+        return u if dhat is None else u - dhat
 
 
 jax.tree_util.register_dataclass(
-    GainSchedule, data_fields=["t", "x_ref", "u_ff", "K", "Ki", "l_ref", "x_pred", "A", "B", "L", "u_max"],
+    GainSchedule, data_fields=["t", "x_ref", "u_ff", "K", "Ki", "l_ref", "x_pred", "A", "B", "L", "u_max", "Ld"],
     meta_fields=["rate_hz"])
 
 
@@ -259,18 +275,20 @@ def kalman_gains(A: Array, Q: Array, Rm: Array, P0: Array) -> Array:
     """Forward recursion of the time-varying Kalman filter measuring ``y = q`` (the first 3 states).
 
     Args:
-        A: f64[N, 6, 6]; Q: process noise covariance f64[6, 6]; Rm: measurement noise f64[3, 3];
-        P0: prior covariance at the first sample, f64[6, 6].
+        A: f64[N, n, n] (n = 6, or 8 with an input disturbance); Q: process noise covariance
+            f64[n, n]; Rm: measurement noise f64[3, 3]; P0: prior covariance at the first sample,
+            f64[n, n].
 
     Returns:
-        Measurement-update gains ``L_k`` f64[N, 6, 3].
+        Measurement-update gains ``L_k`` f64[N, n, 3].
     """
-    C = jnp.eye(3, 6)
+    n = A.shape[-1]
+    C = jnp.eye(3, n)
 
     def step(P, a):
         S = C @ P @ C.T + Rm
         L = jnp.linalg.solve(S, C @ P).T
-        Pc = (jnp.eye(6) - L @ C) @ P
+        Pc = (jnp.eye(n) - L @ C) @ P
         Pn = a @ Pc @ a.T + Q
         return 0.5 * (Pn + Pn.T), L
 
@@ -338,7 +356,15 @@ def _gains(p, t, x_ref, u_ff, x_pred, A, B, rate_hz, tol, noise_std):
     Ka = riccati(Aa, Ba, Q, R, tol.terminal * Q)
     std = jnp.maximum(noise_std, jnp.asarray(tol.measurement_floor))
     Qn = jnp.diag(jnp.asarray(tol.process_std) ** 2)
-    L = kalman_gains(A, Qn, jnp.diag(std**2), jnp.diag(jnp.concatenate([std, jnp.asarray(tol.process_std[3:])]) ** 2))
+    P0 = jnp.diag(jnp.concatenate([std, jnp.asarray(tol.process_std[3:])]) ** 2)
+    if tol.disturbance_std > 0:  # the state and the input disturbance: x⁺ = A x + B (u + d), d⁺ = d
+        Ad = jnp.zeros((n, 8, 8)).at[:, :6, :6].set(A).at[:, :6, 6:].set(B).at[:, 6:, 6:].set(jnp.eye(2))
+        Qd = jnp.zeros((8, 8)).at[:6, :6].set(Qn).at[6:, 6:].set(tol.disturbance_std**2 * jnp.eye(2))
+        P0d = jnp.zeros((8, 8)).at[:6, :6].set(P0).at[6:, 6:].set(tol.disturbance_std**2 * jnp.eye(2))
+        La = kalman_gains(Ad, Qd, jnp.diag(std**2), P0d)
+        L, Ld = La[:, :6], La[:, 6:]
+    else:
+        L, Ld = kalman_gains(A, Qn, jnp.diag(std**2), P0), None
     l_ref = jax.vmap(model.actuator_lengths, in_axes=(None, 0))(p, x_ref[:, :3])
     return GainSchedule(t=t, x_ref=x_ref, u_ff=u_ff, K=Ka[:, :, :6], Ki=-Ka[:, :, 6:], l_ref=l_ref,
-                        x_pred=x_pred, A=A, B=B, L=L, u_max=jnp.asarray(p.u_max), rate_hz=rate_hz)
+                        x_pred=x_pred, A=A, B=B, L=L, u_max=jnp.asarray(p.u_max), rate_hz=rate_hz, Ld=Ld)

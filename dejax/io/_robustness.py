@@ -31,11 +31,15 @@ import numpy as np
 
 from ._files import FileError, atomic_h5, params_of, write_header
 
-LAW = "u_k = clip(u_ff[k] + K[k] (x_ref[k] - xhat_k) + Ki[k] s_k, 0, u_max); s_0 = 0, " \
+LAW = "u_k = clip(u_ff[k] + K[k] (x_ref[k] - xhat_k) + Ki[k] s_k - dhat_k, 0, u_max); s_0 = 0, " \
       "s_{k+1} = s_k + (1/rate_hz) (l_ref[k] - l_DE(qhat_k))"
 ESTIMATOR = "y_k = q_k + noise; xhat_k = xpred_k + L[k] (y_k - xpred_k[:3]); " \
-            "xpred_{k+1} = x_pred[k] + A[k] (xhat_k - x_ref[k]) + B[k] (u_k - u_ff[k]); xpred_0 = x_ref[0]"
-SCHEDULE_FIELDS = ("t", "x_ref", "u_ff", "K", "Ki", "l_ref", "x_pred", "A", "B", "L")
+            "dhat_k = dpred_k + Ld[k] (y_k - xpred_k[:3]); " \
+            "xpred_{k+1} = x_pred[k] + A[k] (xhat_k - x_ref[k]) + B[k] (u_k + dhat_k - u_ff[k]); " \
+            "dpred_{k+1} = dhat_k; xpred_0 = x_ref[0], dpred_0 = 0"
+SCHEDULE_FIELDS = ("t", "x_ref", "u_ff", "K", "Ki", "l_ref", "x_pred", "A", "B", "L", "Ld")
+OPTIONAL_FIELDS = ("Ld",)
+"""Fields a schedule written before they existed lacks (read as zeros: no disturbance estimate)."""
 
 
 class TrajectoryPlan(NamedTuple):
@@ -138,10 +142,10 @@ def read_controller(path_or_group) -> Any:
             raise FileError(f"{name} holds no gain schedule (no /controller group); "
                             "make one with 'dejax plan --controller tvlqr'")
         g = f["controller"]
-        missing = [k for k in SCHEDULE_FIELDS if k not in g]
+        missing = [k for k in SCHEDULE_FIELDS if k not in g and k not in OPTIONAL_FIELDS]
         if missing or "rate_hz" not in g.attrs:
             raise FileError(f"{name}'s /controller group is incomplete (missing {missing or ['rate_hz']})")
-        arrays = {k: jnp.asarray(g[k][()]) for k in SCHEDULE_FIELDS}
+        arrays = {k: jnp.asarray(g[k][()]) for k in SCHEDULE_FIELDS if k in g}
         return GainSchedule(**arrays, u_max=jnp.asarray(float(g.attrs["u_max"])), rate_hz=float(g.attrs["rate_hz"]))
 
     if isinstance(path_or_group, (h5py.File, h5py.Group)):

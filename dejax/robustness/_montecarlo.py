@@ -41,15 +41,17 @@ CONTROLLERS = ("tvlqr", "pfl")
 ARRIVAL_TOL = (1e-3, 1e-3, math.radians(1.0))
 REST_TOL = (1e-2, 1e-2, math.radians(10.0))
 REST_WINDOW_S = 0.05
-SINE_TOLERANCES = Tolerances(q=(3e-3, 3e-3, 5e-4), qd=(3e-1, 3e-1, 3e-1), integral=1e-2, input_fraction=0.4,
-                             process_std=(1e-7, 1e-7, 1e-6, 1e-3, 1e-3, 3e-2))
-"""TVLQR scales for a sine, which is judged on α alone at every sample: α held 10 times tighter
+SINE_TOLERANCES = Tolerances(q=(3e-3, 3e-3, 1e-4), qd=(3e-1, 3e-1, 3e-1), integral=1e-2, input_fraction=0.4,
+                             process_std=(1e-7, 1e-7, 1e-6, 1e-3, 1e-3, 3e-2), disturbance_std=3e-5)
+"""TVLQR scales for a sine, which is judged on α alone at every sample: α held 50 times tighter
 than at rest (``Tolerances()``, where the at-rest test penalises chasing the angle noise), qx and
 qy 30 times looser, and the integral action so loosely weighted that it is all but off (a swing
 has no static offset to remove, and an integral wound up while the input is clipped throws the
 swing off). The filter's process noise on α̇ (and so its prior on α̇) is 3 times ``Tolerances()``'s:
 a backbone whose stiffness differs from the model's bends the swing's α̇ away from the model's
-prediction, and a filter that trusts the model too much then lags the measured angle
+prediction, and a filter that trusts the model too much then lags the measured angle. The filter
+also estimates an input disturbance (a random walk of 3e-5 N per period), which the law cancels:
+on a fast swing a damping that differs from the model's acts as a slowly changing force
 (``docs/execution.md``)."""
 
 
@@ -261,16 +263,26 @@ def design_for_task(nominal: Params, plan: PlanSamples, task: dict, *, rate_hz: 
 
 
 def make_controller(kind: str, nominal: Params, plan: PlanSamples, setting: RobustnessSetting, hold_s: float,
-                    tolerances: Tolerances | None = None) -> tuple:
+                    tolerances: Tolerances | None = None, schedule: GainSchedule | None = None) -> tuple:
     """The digital controller and the gain schedule (its filter) for a plan.
 
+    Args:
+        schedule: a schedule to use instead of designing one (at ``setting.rate_hz``).
+
     Raises:
-        ValueError: an unknown controller; ``control.RateError`` for a bad rate.
+        ValueError: an unknown controller, or a schedule of another rate; ``control.RateError``
+            for a bad rate.
     """
     if kind not in CONTROLLERS:
         raise GoalError(f"controller {kind!r} is unknown; allowed: {', '.join(CONTROLLERS)}")
-    sched = design_tvlqr(nominal, plan, rate_hz=setting.rate_hz, hold_s=hold_s, tolerances=tolerances or Tolerances(),
-                         noise_std=setting.noise_std, plant_dt=setting.plant_dt)
+    if schedule is None:
+        sched = design_tvlqr(nominal, plan, rate_hz=setting.rate_hz, hold_s=hold_s,
+                             tolerances=tolerances or Tolerances(), noise_std=setting.noise_std,
+                             plant_dt=setting.plant_dt)
+    elif abs(schedule.rate_hz - setting.rate_hz) > 1e-9 * setting.rate_hz:
+        raise GoalError(f"the stored schedule is for {schedule.rate_hz:g} Hz, not {setting.rate_hz:g} Hz")
+    else:
+        sched = schedule
     if kind == "tvlqr":
         return SampledTVLQR(nominal, sched), sched
     return sampled_pfl(nominal, plan, rate_hz=setting.rate_hz, gains=control.Gains(), hold_s=hold_s), sched
@@ -312,13 +324,7 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
     hold = setting.hold_s if goal.kind == "rest" else 0.0
     if tolerances is None:
         tolerances = default_tolerances(goal, plan)
-    ctrl, sched = make_controller(controller, nominal, plan, setting, hold, tolerances)
-    if schedule is not None:
-        if abs(schedule.rate_hz - setting.rate_hz) > 1e-9 * setting.rate_hz:
-            raise GoalError(f"the stored schedule is for {schedule.rate_hz:g} Hz, not {setting.rate_hz:g} Hz")
-        sched = schedule
-        if controller == "tvlqr":
-            ctrl = SampledTVLQR(nominal, sched)
+    ctrl, sched = make_controller(controller, nominal, plan, setting, hold, tolerances, schedule)
     key_p, key_n = jax.random.split(jax.random.PRNGKey(int(seed)))
     plants = (distribution.sample(key_p, samples) if distribution is not None
               else sample_plants(nominal, setting, key_p, samples))

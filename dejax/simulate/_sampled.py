@@ -105,7 +105,7 @@ class SampledPFL:
     gains: control.Gains
     ref: control.Reference
 
-    def law(self, k: Array, xhat: Array, s: Array) -> Array:
+    def law(self, k: Array, xhat: Array, s: Array, dhat: Array | None = None) -> Array:
         r = control.Reference(*(a[k] for a in self.ref))
         return control.pfl_input(self.params, self.gains, xhat[:3], xhat[3:], r, saturation=False)
 
@@ -132,8 +132,8 @@ class SampledTVLQR:
     params: Params
     schedule: GainSchedule
 
-    def law(self, k: Array, xhat: Array, s: Array) -> Array:
-        return self.schedule.law(k, xhat, s)
+    def law(self, k: Array, xhat: Array, s: Array, dhat: Array | None = None) -> Array:
+        return self.schedule.law(k, xhat, s, dhat)
 
     def update(self, k: Array, xhat: Array, s: Array) -> Array:
         err = self.schedule.l_ref[k] - model.actuator_lengths(self.params, xhat[:3])
@@ -256,28 +256,29 @@ def sampled_closed_loop(plant: Params, controller, x0: Array, *, config: Sampled
         return (plant_step(plant, x, held, h), ua, u), None
 
     def step(carry, inp):
-        x, ua, xpred, s, yprev, vprev = carry
+        x, ua, xpred, dpred, s, yprev, vprev = carry
         k, nk = inp
         y = x[:3] + nk
         if config.estimator == "kalman":
             xhat = xpred + estimator.L[k] @ (y - xpred[:3])
+            dhat = dpred + estimator.Ld[k] @ (y - xpred[:3])
             v = vprev
         elif config.estimator == "difference":
             v = jnp.where(k == 0, vprev, vprev + beta * ((y - yprev) / period - vprev))
-            xhat = jnp.concatenate([y, v])
+            xhat, dhat = jnp.concatenate([y, v]), dpred
         else:
-            xhat, v = x, vprev
-        w = controller.law(k, xhat, s)
+            xhat, v, dhat = x, vprev, dpred
+        w = controller.law(k, xhat, s, dhat)
         u = jnp.clip(w, 0.0, u_max)
         s_next = controller.update(k, xhat, s)
         (x_next, ua, _), _ = jax.lax.scan(substep, (x, ua, u), None, length=n_sub)
         if config.estimator == "kalman":
             xpred = (estimator.x_pred[k] + estimator.A[k] @ (xhat - estimator.x_ref[k])
-                     + estimator.B[k] @ (u - estimator.u_ff[k]))
-        return (x_next, ua, xpred, s_next, y, v), (x, xhat, u, w)
+                     + estimator.B[k] @ (u + dhat - estimator.u_ff[k]))
+        return (x_next, ua, xpred, dhat, s_next, y, v), (x, xhat, u, w)
 
     u0 = jnp.clip(controller.law(0, xhat0, jnp.zeros(2)), 0.0, u_max)  # the amplifier starts settled
-    init = (x0, u0, xhat0, jnp.zeros(2), x0[:3] + noise[0], xhat0[3:])
+    init = (x0, u0, xhat0, jnp.zeros(2), jnp.zeros(2), x0[:3] + noise[0], xhat0[3:])
     # checkpoint: reverse mode (robust feed-forward tuning) recomputes each period's substeps
     (xN, *_), (xs, xh, us, ws) = jax.lax.scan(jax.checkpoint(step), init, (jnp.arange(n - 1), noise[:-1]))
     xs = jnp.concatenate([xs, xN[None]])

@@ -13,6 +13,8 @@ from ._library import (
     LIBRARY_FILE,
     LIBRARY_ITER,
     MAX_DISTANCE_DEG,
+    MAX_SINE_DISTANCE_DEG,
+    SINE_RATIO,
     Crossing,
     Guess,
     library_config,
@@ -87,7 +89,7 @@ __all__ = [
     "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "samples", "segment",
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
-    "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "Crossing", "Guess", "FIRST_GUESS",
+    "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "MAX_SINE_DISTANCE_DEG", "SINE_RATIO", "Crossing", "Guess", "FIRST_GUESS",
     "library_config",
     "nearest", "read_library", "shipped", "warm_start", "write_library",
 ]

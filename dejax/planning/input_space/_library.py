@@ -1,15 +1,17 @@
 """A shipped library of solved crossings: first guesses for the input-space planner.
 
 The input plan θ of a rest-to-rest move (the bump coefficients of ``inputs``, relative to the
-logit of the static blend) changes smoothly with the end poses and the duration, so a solved
-neighbour is a far better first guess than ``initial_theta``: Levenberg–Marquardt from it needs
-a fraction of the steps, and starts inside the basin the cold start has to find first.
+logit of the static blend) changes smoothly with the end poses and the duration, and that of a
+sine with its amplitude and centre, so a solved neighbour is a far better first guess than
+``initial_theta``: Levenberg–Marquardt from it needs a fraction of the steps, and starts inside
+the basin the cold start has to find first.
 
 The entries live in ``crossings.json`` beside this module, written by
 ``scripts/build_crossing_library.py``; each is a verified plan of the default robot. The robot
 is mirror-symmetric (``qx → −qx``, ``α → −α`` with the two DEAs swapped leaves eq. (1)
 unchanged), so an entry from α_a to α_b also serves the move from −α_a to −α_b, with θ's rows
-swapped. A guess is only a start: the planner's result is judged as any other.
+swapped, and a sine entry ``c + a·sin(2πft)`` the sine ``−c − a·sin(2πft)``. A guess is only a
+start: the planner's result is judged as any other.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._optimise import SINE_RESTART_U_FRAC
 from ._parametrization import REST_TO_REST, InputSpaceConfig, Task
 
 LIBRARY_FILE = pathlib.Path(__file__).with_name("crossings.json")
@@ -38,15 +41,23 @@ DURATION_RATIO = 1.5
 LIBRARY_ITER = 150
 """Levenberg–Marquardt steps of the try from a library guess, before the cold chain."""
 
+MAX_SINE_DISTANCE_DEG = 4.0
+"""The farthest sine entry used as a guess: ``|Δamplitude| + |Δcentre|`` [deg]."""
+
+SINE_RATIO = 1.1
+"""Sine entries are used for frequencies and durations within this ratio of their own (either way):
+θ lives in normalised time, so a sine of another period or length is another input profile."""
+
 
 class Crossing(NamedTuple):
-    """One solved rest-to-rest move.
+    """One solved move: rest to rest, or a sine (``sine`` set).
 
     Attributes:
-        q_start, q_end: its end equilibria, f64[3] [m, m, rad].
+        q_start, q_end: its end equilibria, f64[3] [m, m, rad] (a sine: its start pose, twice).
         duration: T [s].
         config: the ``InputSpaceConfig`` it was solved with (``theta``'s basis and cap).
         theta: the solved coefficients, f64[2, K].
+        sine: a sine's ``(amplitude [rad], frequency [Hz], centre [rad])``; None rest to rest.
     """
 
     q_start: np.ndarray
@@ -54,6 +65,7 @@ class Crossing(NamedTuple):
     duration: float
     config: InputSpaceConfig
     theta: np.ndarray
+    sine: tuple | None = None
 
     @property
     def alpha_start(self) -> float:
@@ -82,7 +94,8 @@ def read_library(path: str | os.PathLike = LIBRARY_FILE) -> tuple[Crossing, ...]
     try:
         rows = json.loads(path.read_text())["crossings"]
         return tuple(Crossing(np.asarray(r["q_start"], float), np.asarray(r["q_end"], float), float(r["duration"]),
-                              _config_of(r["config"]), np.asarray(r["theta"], float)) for r in rows)
+                              _config_of(r["config"]), np.asarray(r["theta"], float),
+                              None if r.get("sine") is None else tuple(float(v) for v in r["sine"])) for r in rows)
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path} is not a crossing library: {exc}") from None
 
@@ -97,7 +110,8 @@ def write_library(path: str | os.PathLike, entries: tuple[Crossing, ...] | list[
     """Write entries to a library file (to a temporary name, then moved into place)."""
     path = pathlib.Path(path)
     rows = [{"q_start": np.asarray(e.q_start).tolist(), "q_end": np.asarray(e.q_end).tolist(), "duration": e.duration,
-             "config": e.config._asdict(), "theta": np.asarray(e.theta).tolist()} for e in entries]
+             "config": e.config._asdict(), "theta": np.asarray(e.theta).tolist(),
+             **({} if e.sine is None else {"sine": [float(v) for v in e.sine]})} for e in entries]
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         json.dump({"crossings": rows}, f, indent=1)
@@ -105,27 +119,42 @@ def write_library(path: str | os.PathLike, entries: tuple[Crossing, ...] | list[
 
 
 def nearest(task: Task, entries: tuple[Crossing, ...]) -> tuple[Crossing, bool, float] | None:
-    """The entry nearest a rest-to-rest task, directly or mirrored.
+    """The entry nearest a task, directly or mirrored.
 
     Returns:
-        ``(entry, mirrored, distance [deg])`` for the entry (or its mirror image) of a duration
-        within ``DURATION_RATIO`` whose ``|Δα_start| + |Δα_end|`` is smallest, if that is at most
-        ``MAX_DISTANCE_DEG`` (ties: the nearer duration); None otherwise, and for a sine.
+        ``(entry, mirrored, distance [deg])``. Rest to rest: the entry (or its mirror image) of a
+        rest-to-rest move of a duration within ``DURATION_RATIO`` whose ``|Δα_start| + |Δα_end|``
+        is smallest, if that is at most ``MAX_DISTANCE_DEG`` (ties: the nearer duration). A sine:
+        the sine entry (or its mirror image) of a frequency and a duration within ``SINE_RATIO``
+        whose ``|Δamplitude| + |Δcentre|`` is smallest, if that is at most
+        ``MAX_SINE_DISTANCE_DEG``. None otherwise.
     """
-    if int(task.kind) != REST_TO_REST or not entries:
+    if not entries:
         return None
-    a, b, T = (math.degrees(float(task.q_start[2])), math.degrees(float(task.q_end[2])),
-               float(task.duration))
+    T = float(task.duration)
+    if int(task.kind) == REST_TO_REST:
+        want, limit = (math.degrees(float(task.q_start[2])), math.degrees(float(task.q_end[2]))), MAX_DISTANCE_DEG
+    else:
+        want, limit = (math.degrees(float(task.amp)), math.degrees(float(task.center))), MAX_SINE_DISTANCE_DEG
     best = None
     for e in entries:
-        ratio = abs(math.log(T / e.duration))
-        if ratio > math.log(DURATION_RATIO) + 1e-12:
+        if (e.sine is None) != (int(task.kind) == REST_TO_REST):
             continue
-        ea, eb = math.degrees(e.alpha_start), math.degrees(e.alpha_end)
-        for mirrored, (sa, sb) in ((False, (ea, eb)), (True, (-ea, -eb))):
-            d = abs(a - sa) + abs(b - sb)
+        if e.sine is None:
+            ratio = abs(math.log(T / e.duration))
+            if ratio > math.log(DURATION_RATIO) + 1e-12:
+                continue
+            have = (math.degrees(e.alpha_start), math.degrees(e.alpha_end))
+        else:
+            ratio = abs(math.log(T / e.duration)) + abs(math.log(float(task.freq) / e.sine[1]))
+            if max(abs(math.log(T / e.duration)), abs(math.log(float(task.freq) / e.sine[1]))) > (
+                    math.log(SINE_RATIO) + 1e-12):
+                continue
+            have = (math.degrees(e.sine[0]), math.degrees(e.sine[2]))
+        for mirrored, (sa, sb) in ((False, have), (True, (-have[0], -have[1]))):
+            d = abs(want[0] - sa) + abs(want[1] - sb)
             key = (d, ratio)
-            if d <= MAX_DISTANCE_DEG and (best is None or key < best[0]):
+            if d <= limit and (best is None or key < best[0]):
                 best = (key, e, mirrored)
     return None if best is None else (best[1], best[2], best[0][0])
 
@@ -149,20 +178,28 @@ class Guess(NamedTuple):
 
     @property
     def label(self) -> str:
-        """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored), 0.50 deg away``."""
-        s = -1.0 if self.mirrored else 1.0
-        return (f"library: alpha {s * math.degrees(self.entry.alpha_start):+.2f} -> "
-                f"{s * math.degrees(self.entry.alpha_end):+.2f} deg T={self.entry.duration:g} s"
-                f"{' (mirrored)' if self.mirrored else ''}, {self.distance_deg:.2f} deg away")
+        """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored), 0.50 deg away``
+        or ``library: sine +24.00 deg 0.5 Hz about +0.00 deg T=2 s, 0.00 deg away``."""
+        s, e = (-1.0 if self.mirrored else 1.0), self.entry
+        what = (f"alpha {s * math.degrees(e.alpha_start):+.2f} -> {s * math.degrees(e.alpha_end):+.2f} deg"
+                if e.sine is None else
+                f"sine {s * math.degrees(e.sine[0]):+.2f} deg {e.sine[1]:g} Hz about {s * math.degrees(e.sine[2]):+.2f} deg")
+        return (f"library: {what} T={e.duration:g} s{' (mirrored)' if self.mirrored else ''}, "
+                f"{self.distance_deg:.2f} deg away")
 
 
 def library_config(cfg: InputSpaceConfig, entry: Crossing) -> InputSpaceConfig:
     """The settings of the try from a library entry: ``cfg`` (the task's own: its cap, tolerances) with
     the entry's basis and terminal weight, so that its θ is used as it was solved, and
     Levenberg–Marquardt from the start for ``LIBRARY_ITER`` steps (the guess is already in the basin
-    Adam would look for), no restarts."""
-    return cfg._replace(basis=entry.config.basis, w_end=entry.config.w_end, adam_iter=0, max_iter=LIBRARY_ITER,
-                        restarts=False)
+    Adam would look for), no restarts. A sine entry solved at a higher cap than ``cfg``'s, up to
+    ``SINE_RESTART_U_FRAC``, is tried at its own cap if ``cfg.restarts`` (the cap the restart chain
+    would go to: ``restarts``); else at ``cfg``'s."""
+    cap = cfg.u_frac
+    if entry.sine is not None and cfg.restarts and cap < entry.config.u_frac <= SINE_RESTART_U_FRAC:
+        cap = entry.config.u_frac
+    return cfg._replace(basis=entry.config.basis, w_end=entry.config.w_end, u_frac=cap, adam_iter=0,
+                        max_iter=LIBRARY_ITER, restarts=False)
 
 
 def warm_start(task: Task, cfg: InputSpaceConfig, entries: tuple[Crossing, ...] | None = None) -> Guess | None:
@@ -170,7 +207,7 @@ def warm_start(task: Task, cfg: InputSpaceConfig, entries: tuple[Crossing, ...] 
     near (``nearest``).
 
     Args:
-        task: the task (a sine gets None).
+        task: the task.
         cfg: the task's settings (``library_config`` keeps all but the basis, the terminal weight
             and the loop's).
         entries: the library; default the shipped one (``shipped``).

@@ -140,7 +140,7 @@ def input_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndar
         cfg: settings; a rest-to-rest task that fails with them is restarted (``restarts``).
         dt: step of the final plan and closed loop [s].
         quiet: no progress bar.
-        library: solved crossings to start a rest-to-rest task from (``warm_start``): None = the
+        library: solved crossings to start a task from (``warm_start``): None = the
             shipped library, ``()`` = none (every task from the first guess), or a user's own
             (``read_library``).
 
@@ -200,7 +200,8 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     """Optimise the tasks in groups of one (kind, config, step count), each group through its restart
     chain, then re-plan each at dt and track it. Each config first gets ``room_for_ends``; a task
     near a solved crossing of the shipped library (``warm_start``) is first tried from it
-    (``library_config``), and goes on to the chain only if that try fails."""
+    (``library_config``), and goes on to the chain only if that try fails (a sine: ends farther
+    than ``SINE_PLAN_SHARE`` of its tolerance from the sine, as in the chain)."""
     cfgs = [room_for_ends(p, t, c) for t, c in zip(tasks, cfgs)]
     groups: dict = {}
     for i, (t, c) in enumerate(zip(tasks, cfgs)):
@@ -222,7 +223,7 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         for c in dict.fromkeys(g.config for g in guesses.values()):  # first, LM from the nearest entry
             ks = [i for i, g in guesses.items() if g.config == c]
             for i, r in zip(ks, run(ks, c, np.stack([guesses[i].theta for i in ks]))):
-                if r.success:
+                if r.success or _sine_close_enough(tasks[i], r, c):
                     chosen[i], labels[i] = (r, c), guesses[i].label
         pending = [i for i in members if chosen[i] is None]
         final: list[dict] = []  # per try: task → its final θ
