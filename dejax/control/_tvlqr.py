@@ -37,7 +37,6 @@ by ``u + d``, ``d`` a random walk): ``d̂_k = d̂⁻_k + Ld_k (y_k − q̂⁻_k)
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import NamedTuple
 
@@ -46,6 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import model
+from .._optimise.exported import exported
+from .._optimise.programs import Programs
 from ..model import Array, Params
 
 PLANT_DT = 1e-4
@@ -335,17 +336,21 @@ def design_tvlqr(params: Params, plan, *, rate_hz: float = 1000.0, hold_s: float
                    jnp.asarray(noise_std, float))
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4))
-def _linearize_all(p, x_ref, u_ff, period, n_sub):
-    return jax.vmap(zoh_linearization, in_axes=(None, 0, 0, None, None))(p, x_ref, u_ff, period, n_sub)
+_PROGRAMS = Programs(maxsize=8)
+"""The design's programs per static setting, kept between runs as exported programs."""
 
 
 def _design(p, t, x_ref, u_ff, rate_hz, n_sub, tol, noise_std):
-    x_pred, A, B = _linearize_all(p, x_ref, u_ff, 1.0 / rate_hz, n_sub)
-    return _gains(p, t, x_ref, u_ff, x_pred, A, B, rate_hz, tol, noise_std)
+    period = 1.0 / rate_hz
+    linearize = _PROGRAMS.get(("linearize", period, n_sub), lambda: exported(
+        jax.vmap(lambda p, x, u: zoh_linearization(p, x, u, period, n_sub), in_axes=(None, 0, 0)),
+        name="tvlqr.linearize", static=(period, n_sub)))
+    gains = _PROGRAMS.get(("gains", rate_hz, tol), lambda: exported(
+        lambda *a: _gains(*a[:7], rate_hz, tol, a[7]), name="tvlqr.gains", static=(rate_hz, tol)))
+    x_pred, A, B = linearize(p, x_ref, u_ff)
+    return gains(p, t, x_ref, u_ff, x_pred, A, B, noise_std)
 
 
-@functools.partial(jax.jit, static_argnums=(7, 8))
 def _gains(p, t, x_ref, u_ff, x_pred, A, B, rate_hz, tol, noise_std):
     period = 1.0 / rate_hz
     J = jax.vmap(model.actuation_jacobian, in_axes=(None, 0))(p, x_ref[:, :3])

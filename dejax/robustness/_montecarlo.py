@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import control, model
+from .._optimise.exported import exported
+from .._optimise.programs import Programs
 from ..control._tvlqr import GainSchedule, PlanSamples, Tolerances, design_tvlqr
 from ..model import Array, Params
 from ..simulate._sampled import (
@@ -191,7 +193,8 @@ def _execute(plants, keys, controller, config, estimator, x0, rest):
     return jax.vmap(one)(plants, keys)
 
 
-_execute_jit = jax.jit(_execute, static_argnums=(6,))
+_EXECUTE = Programs(maxsize=8)
+"""``_execute`` per (execution config, rest), kept between runs as exported programs."""
 
 
 def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfig, schedule: GainSchedule,
@@ -208,7 +211,13 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
     Returns:
         ``(q f64[S, N, 3], q̇ f64[S, N, 3], u f64[S, N-1, 2], u_law f64[S, N-1, 2])``.
     """
-    return _execute_jit(plants, keys, controller, config, schedule, schedule.x_ref[0], bool(rest))
+    rest = bool(rest)
+
+    def build():
+        return exported(lambda pl, ks, ctrl, sched, x0: _execute(pl, ks, ctrl, config, sched, x0, rest),
+                        name="robustness.execute", static=(config, rest))
+
+    return _EXECUTE.get((config, rest), build)(plants, keys, controller, schedule, schedule.x_ref[0])
 
 
 def judge(goal: Goal, t, q, qd, u, u_law, u_max: float, hold_s: float) -> tuple:
