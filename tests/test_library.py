@@ -90,7 +90,7 @@ def test_warm_start_from_a_sine_entry_takes_its_cap_only_where_the_restarts_woul
     cfg = input_space.default_config("sine", np.radians(24.0), 2.0)  # 25 bumps, cap 0.85, restarts on
     g = _library.warm_start(_sine_task(-24.0, 0.5, 0.0, 2.0), cfg, (e,))
     np.testing.assert_array_equal(g.theta, e.theta[::-1])
-    assert g.label == "library: sine -24.00 deg 0.5 Hz about -0.00 deg T=2 s (mirrored), 0.00 deg away"
+    assert g.label == "library: sine -24.00 deg 0.5 Hz about +0.00 deg T=2 s (mirrored), 0.00 deg away"
     assert g.config == cfg._replace(basis=37, u_frac=0.98, adam_iter=0, max_iter=_library.LIBRARY_ITER,
                                     restarts=False)
     assert g.config.u_frac == input_space.SINE_RESTART_U_FRAC
@@ -98,6 +98,10 @@ def test_warm_start_from_a_sine_entry_takes_its_cap_only_where_the_restarts_woul
     assert _library.warm_start(_sine_task(24.0, 0.5, 0.0, 2.0), cfg._replace(restarts=False), (e,)).config.u_frac == 0.85
     high = e._replace(config=e.config._replace(u_frac=1.0))
     assert _library.warm_start(_sine_task(24.0, 0.5, 0.0, 2.0), cfg, (high,)).config.u_frac == 0.85
+    # An entry below the task's cap is tried at its own (θ is relative to the cap), restarts or not.
+    low = e._replace(config=e.config._replace(u_frac=0.8))
+    for c in (cfg, cfg._replace(restarts=False)):
+        assert _library.warm_start(_sine_task(24.0, 0.5, 0.0, 2.0), c, (low,)).config.u_frac == 0.8
 
 
 def test_warm_start_swaps_the_dea_rows_of_a_mirrored_entry_and_keeps_its_basis():
@@ -205,7 +209,7 @@ def test_fig5_and_its_mirror_image_are_planned_from_the_sine_entry(params, paper
     a, b = input_space.input_batch(params, ws["q"], ws["u"], ws["stable"],
                                    [("sine", np.radians(s * 24.0), 0.5, 2.0, 0.0) for s in (1, -1)], [cfg, cfg])
     for r, label in ((a, "library: sine +24.00 deg 0.5 Hz about +0.00 deg T=2 s, 0.00 deg away"),
-                     (b, "library: sine -24.00 deg 0.5 Hz about -0.00 deg T=2 s (mirrored), 0.00 deg away")):
+                     (b, "library: sine -24.00 deg 0.5 Hz about +0.00 deg T=2 s (mirrored), 0.00 deg away")):
         assert r.path.guess == label and r.iterations <= _library.LIBRARY_ITER
         assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
         assert r.path.config.u_frac > cfg.u_frac and r.path.track_deg <= 0.2 * cfg.track_tol_deg

@@ -39,6 +39,24 @@ def test_zero_mismatch_batch_equals_the_nominal_plant():
     assert np.all(r.alpha == r.alpha[0])
 
 
+def test_a_given_schedule_is_used_as_it_is_and_checked():
+    # robustness(..., schedule=S) runs S itself (the same result as designing S in the call) for both
+    # controllers; a schedule of another rate or length, or one given with tolerances, is refused.
+    plan = make_plan()
+    S = rb.make_controller("tvlqr", P, plan, SMALL, SMALL.hold_s, rb.default_tolerances(
+        rb.goal_of_task(TASK, plan), plan))[1]
+    for c in ("tvlqr", "pfl"):
+        a = rb.robustness(P, plan, TASK, samples=2, setting=SMALL, controller=c)
+        b = rb.robustness(P, plan, TASK, samples=2, setting=SMALL, controller=c, schedule=S)
+        assert np.array_equal(a.alpha, b.alpha)
+    with pytest.raises(rb.GoalError, match="not both"):
+        rb.robustness(P, plan, TASK, samples=2, setting=SMALL, schedule=S, tolerances=rb.SIDE_TOLERANCES)
+    with pytest.raises(rb.GoalError, match="is for 1000 Hz, not 2000 Hz"):
+        rb.robustness(P, plan, TASK, samples=2, setting=SMALL.replace(rate_hz=2000.0), schedule=S)
+    with pytest.raises(rb.GoalError, match="another plan or hold"):
+        rb.robustness(P, plan, TASK, samples=2, setting=SMALL.replace(hold_s=0.1), schedule=S, controller="pfl")
+
+
 def test_mismatch_specs():
     assert rb.parse_mismatch(["E_beam=±5", "m=3%", "Jp=+2"]) == (("E_beam", 0.05), ("m", 0.03), ("Jp", 0.02))
     for bad, msg in ((["Foo=3"], "unknown"), (["E_beam"], "FIELD=±PCT"), (["m=150"], "must be in"),

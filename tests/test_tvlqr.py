@@ -145,6 +145,31 @@ def test_exported_schedule_run_by_an_independent_loop(tmp_path, disturbance_std)
     assert (np.abs(np.array(ds)).max() > 1e-4 * P.u_max) == (disturbance_std > 0)
 
 
+def test_the_disturbance_estimate_finds_an_input_bias_and_the_law_cancels_it():
+    # Held at an equilibrium (constant schedule), the plant is driven by u + d_true, a constant bias
+    # the model does not know. The loop is written here: the plant is the one-period map at
+    # u + d_true, the filter and law those of the docs (execution.md §2). d̂ must converge to d_true
+    # (sign and size), and the pose must stay where the schedule holds it.
+    x, *_ = _equilibrium_system()
+    m = 600
+    S = tv.design_tvlqr(P, (jnp.arange(m) * 1e-3, jnp.broadcast_to(x, (m, 6)), jnp.broadcast_to(U0, (m, 2))),
+                        rate_hz=1000.0, tolerances=tv.Tolerances(disturbance_std=1e-3))
+    d_true = np.array([0.01, -0.008])
+    step = jax.jit(lambda x, u: tv.period_map(P, x, u, 1e-3, tv.substeps(1000.0)))
+    g = {k: np.asarray(getattr(S, k)) for k in ("x_ref", "u_ff", "K", "Ki", "x_pred", "A", "B", "L", "Ld", "l_ref")}
+    xt, xpred, dpred, s = np.asarray(x), g["x_ref"][0].copy(), np.zeros(2), np.zeros(2)
+    for k in range(m - 1):
+        xhat = xpred + g["L"][k] @ (xt[:3] - xpred[:3])
+        dhat = dpred + g["Ld"][k] @ (xt[:3] - xpred[:3])
+        u = np.clip(g["u_ff"][k] + g["K"][k] @ (g["x_ref"][k] - xhat) + g["Ki"][k] @ s - dhat, 0.0, float(P.u_max))
+        s = s + (g["l_ref"][k] - _numpy_lengths(P, xhat[:3])) * 1e-3
+        xpred = g["x_pred"][k] + g["A"][k] @ (xhat - g["x_ref"][k]) + g["B"][k] @ (u + dhat - g["u_ff"][k])
+        dpred = dhat
+        xt = np.asarray(step(jnp.asarray(xt), jnp.asarray(u + d_true)))
+    np.testing.assert_allclose(dhat, d_true, rtol=0.02)
+    assert np.abs(xt[:3] - np.asarray(x[:3])).max() < 1e-3 * np.abs(np.asarray(x[:3])).max()
+
+
 def test_a_schedule_written_without_a_disturbance_gain_reads_as_none(tmp_path):
     S = tv.design_tvlqr(P, make_plan(), rate_hz=1000.0)
     path = tmp_path / "old.h5"

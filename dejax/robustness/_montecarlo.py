@@ -19,6 +19,7 @@ plan's initial state.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -194,7 +195,8 @@ def _execute(plants, keys, controller, config, estimator, x0, rest):
 
 
 _EXECUTE = Programs(maxsize=8)
-"""``_execute`` per (execution config, rest), kept between runs as exported programs."""
+"""``_execute`` per (the execution config's static settings, rest), kept between runs as exported
+programs (the noise level is an argument)."""
 
 
 def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfig, schedule: GainSchedule,
@@ -212,12 +214,14 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
         ``(q f64[S, N, 3], q̇ f64[S, N, 3], u f64[S, N-1, 2], u_law f64[S, N-1, 2])``.
     """
     rest = bool(rest)
+    config = dataclasses.replace(config, noise_std=jnp.asarray(config.noise_std, float))  # an argument, not a constant
+    meta = (config.rate_hz, config.plant_dt, config.estimator, config.velocity_cutoff_hz, config.amplifier_tau)
 
     def build():
-        return exported(lambda pl, ks, ctrl, sched, x0: _execute(pl, ks, ctrl, config, sched, x0, rest),
-                        name="robustness.execute", static=(config, rest))
+        return exported(lambda pl, ks, ctrl, cfg, sched, x0: _execute(pl, ks, ctrl, cfg, sched, x0, rest),
+                        name="robustness.execute", static=(meta, rest))
 
-    return _EXECUTE.get((config, rest), build)(plants, keys, controller, schedule, schedule.x_ref[0])
+    return _EXECUTE.get((meta, rest), build)(plants, keys, controller, config, schedule, schedule.x_ref[0])
 
 
 def judge(goal: Goal, t, q, qd, u, u_law, u_max: float, hold_s: float) -> tuple:
@@ -276,11 +280,12 @@ def make_controller(kind: str, nominal: Params, plan: PlanSamples, setting: Robu
     """The digital controller and the gain schedule (its filter) for a plan.
 
     Args:
-        schedule: a schedule to use instead of designing one (at ``setting.rate_hz``).
+        schedule: a schedule to use instead of designing one (at ``setting.rate_hz``, on the plan's
+            control samples with its hold); not with ``tolerances``.
 
     Raises:
-        ValueError: an unknown controller, or a schedule of another rate; ``control.RateError``
-            for a bad rate.
+        GoalError: an unknown controller, a schedule of another rate or length, or both
+            ``tolerances`` and ``schedule``; ``control.RateError`` for a bad rate.
     """
     if kind not in CONTROLLERS:
         raise GoalError(f"controller {kind!r} is unknown; allowed: {', '.join(CONTROLLERS)}")
@@ -288,13 +293,19 @@ def make_controller(kind: str, nominal: Params, plan: PlanSamples, setting: Robu
         sched = design_tvlqr(nominal, plan, rate_hz=setting.rate_hz, hold_s=hold_s,
                              tolerances=tolerances or Tolerances(), noise_std=setting.noise_std,
                              plant_dt=setting.plant_dt)
+    elif tolerances is not None:
+        raise GoalError("pass tolerances (to design a schedule) or a schedule, not both")
     elif abs(schedule.rate_hz - setting.rate_hz) > 1e-9 * setting.rate_hz:
         raise GoalError(f"the stored schedule is for {schedule.rate_hz:g} Hz, not {setting.rate_hz:g} Hz")
     else:
         sched = schedule
     if kind == "tvlqr":
         return SampledTVLQR(nominal, sched), sched
-    return sampled_pfl(nominal, plan, rate_hz=setting.rate_hz, gains=control.Gains(), hold_s=hold_s), sched
+    ctrl = sampled_pfl(nominal, plan, rate_hz=setting.rate_hz, gains=control.Gains(), hold_s=hold_s)
+    if ctrl.ref.za.shape[0] != sched.t.shape[0]:
+        raise GoalError(f"the schedule has {sched.t.shape[0]} control samples, the plan (with its hold) "
+                        f"{ctrl.ref.za.shape[0]}: it was made for another plan or hold")
+    return ctrl, sched
 
 
 def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int = 256, controller: str = "tvlqr",
@@ -315,7 +326,8 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
             ``.sample(key, n) -> Params``, e.g. ``identify.ParameterDistribution``).
         schedule: a TVLQR schedule to use (e.g. read from a file) instead of designing one; it
             must be at ``setting.rate_hz``.
-        tolerances: the TVLQR design scales when one is designed; by default ``default_tolerances``.
+        tolerances: the TVLQR design scales when one is designed; by default ``default_tolerances``
+            (not with ``schedule``).
         parametrization: the plan's parametrization (``band``, ``paper`` or ``input``; the trajectory
             file's root attribute), for the record: every sine is judged against the request.
         q_end: rest-to-rest target configuration, f64[3] (default: the plan's final one).
@@ -331,7 +343,7 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
         raise GoalError(f"samples = {samples!r} must be an integer >= 1")
     goal = goal_of_task(task, plan, parametrization, q_end)
     hold = setting.hold_s if goal.kind == "rest" else 0.0
-    if tolerances is None:
+    if tolerances is None and schedule is None:
         tolerances = default_tolerances(goal, plan)
     ctrl, sched = make_controller(controller, nominal, plan, setting, hold, tolerances, schedule)
     key_p, key_n = jax.random.split(jax.random.PRNGKey(int(seed)))

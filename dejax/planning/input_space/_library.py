@@ -181,9 +181,11 @@ class Guess(NamedTuple):
         """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored), 0.50 deg away``
         or ``library: sine +24.00 deg 0.5 Hz about +0.00 deg T=2 s, 0.00 deg away``."""
         s, e = (-1.0 if self.mirrored else 1.0), self.entry
-        what = (f"alpha {s * math.degrees(e.alpha_start):+.2f} -> {s * math.degrees(e.alpha_end):+.2f} deg"
-                if e.sine is None else
-                f"sine {s * math.degrees(e.sine[0]):+.2f} deg {e.sine[1]:g} Hz about {s * math.degrees(e.sine[2]):+.2f} deg")
+        def deg(x):  # signed, with no "-0.00" for a mirrored 0
+            return f"{s * math.degrees(x) + 0.0:+.2f}"
+
+        what = (f"alpha {deg(e.alpha_start)} -> {deg(e.alpha_end)} deg" if e.sine is None else
+                f"sine {deg(e.sine[0])} deg {e.sine[1]:g} Hz about {deg(e.sine[2])} deg")
         return (f"library: {what} T={e.duration:g} s{' (mirrored)' if self.mirrored else ''}, "
                 f"{self.distance_deg:.2f} deg away")
 
@@ -192,12 +194,13 @@ def library_config(cfg: InputSpaceConfig, entry: Crossing) -> InputSpaceConfig:
     """The settings of the try from a library entry: ``cfg`` (the task's own: its cap, tolerances) with
     the entry's basis and terminal weight, so that its θ is used as it was solved, and
     Levenberg–Marquardt from the start for ``LIBRARY_ITER`` steps (the guess is already in the basin
-    Adam would look for), no restarts. A sine entry solved at a higher cap than ``cfg``'s, up to
-    ``SINE_RESTART_U_FRAC``, is tried at its own cap if ``cfg.restarts`` (the cap the restart chain
-    would go to: ``restarts``); else at ``cfg``'s."""
-    cap = cfg.u_frac
-    if entry.sine is not None and cfg.restarts and cap < entry.config.u_frac <= SINE_RESTART_U_FRAC:
-        cap = entry.config.u_frac
+    Adam would look for), no restarts. A sine entry is tried at its own cap (θ is relative to the
+    cap, so another cap is another input profile) where that is at most ``cfg``'s, or above it up to
+    ``SINE_RESTART_U_FRAC`` if ``cfg.restarts`` (the cap the restart chain would go to:
+    ``restarts``); else at ``cfg``'s."""
+    cap, own = cfg.u_frac, entry.config.u_frac
+    if entry.sine is not None and (own <= cap or (cfg.restarts and own <= SINE_RESTART_U_FRAC)):
+        cap = own
     return cfg._replace(basis=entry.config.basis, w_end=entry.config.w_end, u_frac=cap, adam_iter=0,
                         max_iter=LIBRARY_ITER, restarts=False)
 
