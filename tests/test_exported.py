@@ -244,3 +244,33 @@ def test_an_entry_holding_another_program_is_rebuilt(cache):
     again = E.exported(_f, name="t.f")(*args)  # and the rebuilt entry is the right one
     np.testing.assert_allclose(again["s"], want["s"], rtol=1e-15, atol=0)
     assert cache["export"] == 2
+
+
+def test_tvlqr_designs_of_two_tolerances_are_two_entries_loaded_back(cache, monkeypatch):
+    # The design's programs close over the rate and the Tolerances (e.g. the disturbance setting):
+    # two Tolerances must be two entries, each loaded back unchanged, and each as the plain jit.
+    from test_sampled import P, make_plan
+
+    from dejax.control import _tvlqr as tv
+
+    plan = make_plan()
+
+    def design(tol):
+        tv._PROGRAMS.clear()  # a new process: the programs come from the cache folder
+        return tv.design_tvlqr(P, plan, rate_hz=1000.0, tolerances=tol)
+
+    tols = (tv.Tolerances(), tv.Tolerances(disturbance_std=3e-5))
+    first = [design(t) for t in tols]
+    built = cache["export"]
+    assert built == 3  # one linearisation (same rate) and the gains of each Tolerances
+    again = [design(t) for t in tols]
+    assert cache["export"] == built
+    monkeypatch.setenv(E.ENV_SWITCH, "0")
+    plain = [design(t) for t in tols]
+    for a, b, c in zip(first, again, plain):
+        for name in ("K", "Ki", "L", "Ld", "A", "B"):
+            assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+            np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(c, name)), rtol=1e-12,
+                                       atol=1e-12 * np.abs(np.asarray(getattr(c, name))).max())
+    assert not np.asarray(first[0].Ld).any() and np.asarray(first[1].Ld).any()
+    tv._PROGRAMS.clear()  # leave no program bound to this test's folder or switch
