@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import pathlib
 import subprocess
 import sys
 import time
+
+from _bench import write_outputs
 
 TASKS = ((-24.27, 24.27, 2.0), (-24.66, 14.18, 1.0), (-17.86, 21.81, 2.0), (-14.16, 11.58, 3.0))
 TRACK_TOL = 1e-4
@@ -92,11 +93,7 @@ def main():
         cold = next(c for c in rows if c["task"] == r["task"] and c["mode"] == "cold")
         lines.append(f"{r['task']:32s} {r['mode']:9s} {r['ok']!s:>5s} {r['steps']:5d} {r['wall_s']:7.1f}  "
                      f"{cold['wall_s'] / r['wall_s']:.1f}x")
-    text = "\n".join(lines)
-    print(text)
-    out = pathlib.Path(args.out)
-    out.with_suffix(".txt").write_text(text + "\n")
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1))
+    write_outputs(args.out, lines, rows)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import _peer_ocp
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _bench import write_outputs
 from _peer_ocp import PeerConfig
 
 import dejax
@@ -219,11 +220,7 @@ def main():
         rows.append({"key": key, "label": label, "task": task.to_dict(), "peer": pe, "dejax": dj, "ratio": ratio,
                      "peer_config": cfg._asdict()})
         pathlib.Path(str(out) + ".json").write_text(json.dumps(rows, indent=1))  # what is done so far
-    text = table(rows, cfg)
-    print(text)
-    pathlib.Path(str(out) + ".txt").write_text(text + "\n")
-    pathlib.Path(str(out) + ".json").write_text(json.dumps(rows, indent=1))
-    print(f"wrote {out}.txt and {out}.json")
+    write_outputs(str(out), [table(rows, cfg)], rows)
 
 
 if __name__ == "__main__":

@@ -346,7 +346,9 @@ def _design(p, t, x_ref, u_ff, rate_hz, n_sub, tol, noise_std):
         jax.vmap(lambda p, x, u: zoh_linearization(p, x, u, period, n_sub), in_axes=(None, 0, 0)),
         name="tvlqr.linearize", static=(period, n_sub)))
     gains = _PROGRAMS.get(("gains", rate_hz, tol), lambda: exported(
-        lambda *a: _gains(*a[:7], rate_hz, tol, a[7]), name="tvlqr.gains", static=(rate_hz, tol)))
+        lambda p, t, x_ref, u_ff, x_pred, A, B, noise_std: _gains(p, t, x_ref, u_ff, x_pred, A, B, rate_hz, tol,
+                                                                  noise_std),
+        name="tvlqr.gains", static=(rate_hz, tol)))
     x_pred, A, B = linearize(p, x_ref, u_ff)
     return gains(p, t, x_ref, u_ff, x_pred, A, B, noise_std)
 

@@ -215,13 +215,13 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
     """
     rest = bool(rest)
     config = dataclasses.replace(config, noise_std=jnp.asarray(config.noise_std, float))  # an argument, not a constant
-    meta = (config.rate_hz, config.plant_dt, config.estimator, config.velocity_cutoff_hz, config.amplifier_tau)
+    static = (dataclasses.replace(config, noise_std=None), rest)  # the config's static settings
 
     def build():
         return exported(lambda pl, ks, ctrl, cfg, sched, x0: _execute(pl, ks, ctrl, cfg, sched, x0, rest),
-                        name="robustness.execute", static=(meta, rest))
+                        name="robustness.execute", static=static)
 
-    return _EXECUTE.get((meta, rest), build)(plants, keys, controller, config, schedule, schedule.x_ref[0])
+    return _EXECUTE.get(static, build)(plants, keys, controller, config, schedule, schedule.x_ref[0])
 
 
 def judge(goal: Goal, t, q, qd, u, u_law, u_max: float, hold_s: float) -> tuple:

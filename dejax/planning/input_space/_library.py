@@ -140,17 +140,16 @@ def nearest(task: Task, entries: tuple[Crossing, ...]) -> tuple[Crossing, bool, 
     for e in entries:
         if (e.sine is None) != (int(task.kind) == REST_TO_REST):
             continue
+        r_T = abs(math.log(T / e.duration))
         if e.sine is None:
-            ratio = abs(math.log(T / e.duration))
-            if ratio > math.log(DURATION_RATIO) + 1e-12:
-                continue
+            ratio, bound = r_T, r_T <= math.log(DURATION_RATIO) + 1e-12
             have = (math.degrees(e.alpha_start), math.degrees(e.alpha_end))
         else:
-            ratio = abs(math.log(T / e.duration)) + abs(math.log(float(task.freq) / e.sine[1]))
-            if max(abs(math.log(T / e.duration)), abs(math.log(float(task.freq) / e.sine[1]))) > (
-                    math.log(SINE_RATIO) + 1e-12):
-                continue
+            r_f = abs(math.log(float(task.freq) / e.sine[1]))
+            ratio, bound = r_T + r_f, max(r_T, r_f) <= math.log(SINE_RATIO) + 1e-12
             have = (math.degrees(e.sine[0]), math.degrees(e.sine[2]))
+        if not bound:
+            continue
         for mirrored, (sa, sb) in ((False, have), (True, (-have[0], -have[1]))):
             d = abs(want[0] - sa) + abs(want[1] - sb)
             key = (d, ratio)
@@ -181,6 +180,7 @@ class Guess(NamedTuple):
         """One line naming the entry, e.g. ``library: alpha -24.27 -> +24.27 deg T=2 s (mirrored), 0.50 deg away``
         or ``library: sine +24.00 deg 0.5 Hz about +0.00 deg T=2 s, 0.00 deg away``."""
         s, e = (-1.0 if self.mirrored else 1.0), self.entry
+
         def deg(x):  # signed, with no "-0.00" for a mirrored 0
             return f"{s * math.degrees(x) + 0.0:+.2f}"
 
