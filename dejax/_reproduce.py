@@ -53,7 +53,7 @@ ROBUSTNESS_SAMPLES = 64
 """Monte-Carlo samples per case and controller in ``reproduce``'s robustness table (0: none)."""
 
 
-def _robustness_table(p: Params, results: list, samples: int, quiet: bool) -> list[str]:
+def _robustness_table(p: Params, results: list, samples: int, quiet: bool, out: pathlib.Path) -> list[str]:
     """Success rates at the default robustness setting, PFL against TVLQR, for the plan of each case a
     lab would run (input space across the middle, band on one side)."""
     from . import control, robustness
@@ -71,6 +71,8 @@ def _robustness_table(p: Params, results: list, samples: int, quiet: bool) -> li
         rates = [robustness.robustness(p, plan, r.task_record(), samples=samples, controller=c, schedule=sched,
                                        parametrization=r.planner).success_rate for c in ("pfl", "tvlqr")]
         lines.append(f"  {label:44s} {par:>6s} {rates[0]:>7.1%} {rates[1]:>7.1%}")
+    lines.append(f"  A plan re-tuned for the perturbed robots: dejax robustness {out / 'fig5_input.h5'} --tune "
+                 "--out R.h5 (docs/execution.md)")
     return lines
 
 
@@ -146,6 +148,6 @@ def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True,
         if par == "input":
             lines.append(f"  {label}: {input_space_note(r)}.")
     if robustness_samples:
-        lines += _robustness_table(p, results, robustness_samples, quiet)
+        lines += _robustness_table(p, results, robustness_samples, quiet, out)
     lines.append(f"wrote the trajectories and figures to {out}")
     return ReproduceReport(out, counts, elapsed, results, "\n".join(lines))

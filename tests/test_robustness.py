@@ -117,3 +117,78 @@ def test_cli_robustness_and_bad_input(tmp_path, capsys):
     assert 0.0 <= r["success_rate"] <= 1.0 and r["samples"] == 2
     assert r["params/E_beam"].shape == (2,) and r["alpha"].shape[0] == 2 and "percentiles/alpha_end" in r
     assert (tmp_path / "R.png").exists()
+
+
+def test_screening_picks_the_field_whose_range_ends_fail():
+    # Failures placed by hand: at the top of d_x's range, then at the bottom of E_beam's; the batch
+    # then puts two thirds of its perturbed plants in the failing end's outer SCREEN_EDGE, the rest
+    # in the other end's, and leaves slot 0 and every other field as drawn.
+    jax = pytest.importorskip("jax")
+    s = rb.DEFAULT_SETTING
+    plants = rb.sample_plants(P, s, jax.random.PRNGKey(3), 512)
+    fields = rb.fields_of(plants)
+    dx = np.asarray(fields["d_x"]) / P.d_x
+    e = np.asarray(fields["E_beam"]) / P.E_beam
+    field, score = rb.influential_field(P, s, fields, np.where(dx > 1.85, 2.0, 0.1))
+    assert field == "d_x" and score > 3.0
+    field, score = rb.influential_field(P, s, fields, np.where(e < 0.984, 1.5, 0.2))
+    assert field == "E_beam" and score < -3.0
+    # no failure at all: the worst 5 % stand in for the failures
+    field, score = rb.influential_field(P, s, fields, 0.5 * (dx > 1.9) + 0.01)
+    assert field == "d_x" and score > 0
+    # every sample failing, or failures spread evenly: no field stands out, the batch stays random
+    assert rb.influential_field(P, s, fields, np.full(512, 3.0)) == ("", 0.0)
+    assert rb.influential_field(P, s, fields, np.where(np.arange(512) % 4 == 0, 2.0, 0.1)) == ("", 0.0)
+    # a field both mismatched and damped spans both ranges
+    both = s.replace(mismatch=(("d_x", 0.5),))
+    plants2 = rb.fields_of(rb.sample_plants(P, both, jax.random.PRNGKey(5), 512))
+    f2 = np.asarray(plants2["d_x"]) / P.d_x
+    assert rb.influential_field(P, both, plants2, np.where(f2 > 2.4, 2.0, 0.1))[0] == "d_x"
+    draws = rb.sample_plants(P, s, jax.random.PRNGKey(4), 12)
+    batch = rb.edge_batch(P, s, draws, "E_beam", -4.0)
+    f = np.asarray(batch.E_beam) / P.E_beam
+    pos = (np.log(f) - np.log(0.98)) / (np.log(1.02) - np.log(0.98))
+    assert f[0] == np.asarray(draws.E_beam)[0] / P.E_beam
+    assert (pos[1:] <= rb.SCREEN_EDGE + 1e-12).sum() == 8 and (pos[1:] >= 1 - rb.SCREEN_EDGE - 1e-12).sum() == 3
+    assert np.isclose(pos[1], 0.0) and np.isclose(pos[9], 1.0)
+    for name in ("d_x", "m", "C10"):
+        assert np.array_equal(np.asarray(getattr(batch, name)), np.asarray(getattr(draws, name)))
+
+
+def test_cli_robustness_tune(tmp_path, capsys):
+    # --tune: the re-tuned plan is judged and stored with its schedule, the file's own plan is judged
+    # on the same draws; the re-tuned inputs stay in U. --tune needs the TVLQR designed here.
+    traj = _trajectory_file(tmp_path / "T.h5")
+    out = tmp_path / "R.h5"
+    for argv in (["--tune", "0"], ["--tune", "--controller", "pfl"]):
+        assert main(["robustness", str(traj), "--samples", "2", "--out", str(out), *argv]) == 2
+        err = capsys.readouterr().err
+        assert "--tune" in err and err.count("\n") == 1 and not out.exists()
+    assert main(["robustness", str(traj), "--samples", "4", "--tune", "2", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "untuned plan:" in text and "re-tuned plan (2 steps" in text
+    r = rio.read_robustness(out)
+    plan = rio.read_plan(traj).plan
+    back = rio.read_plan(out, group="tuned")  # a lab reads the re-tuned plan like a trajectory file's
+    tuned = back.plan
+    assert back.task == TASK and back.parametrization == rio.read_plan(traj).parametrization
+    u = np.asarray(tuned.u)
+    assert u.shape == np.asarray(plan.u).shape and np.array_equal(tuned.t, plan.t) and r["tuned/loss"].shape == (3,)
+    assert (u >= 0).all() and (u <= P.u_max).all()
+    # a move keeps its own end input (the envelope is 0 at its end and over the hold)
+    np.testing.assert_array_equal(u[-1], np.asarray(plan.u)[-1])
+    assert r["tuned/controller/K"].shape[1:] == (2, 6) and 0.0 <= r["untuned_success_rate"] <= 1.0
+    # the file's result is the stored plan's, judged on the original end pose, on the same draws
+    with h5py.File(out) as f:
+        q_end = f["tuned"].attrs["q_end"]
+        kept, rates = bool(f["tuned"].attrs["kept"]), f["tuned"].attrs["screen_success_rates"]
+    # kept only if it did at least as well on the screening's draws; else the file's own plan, as it is
+    assert rates.shape == (2,) and kept == (rates[1] >= rates[0])
+    if not kept:
+        np.testing.assert_array_equal(u, np.asarray(plan.u))
+    np.testing.assert_array_equal(q_end, np.asarray(plan.q)[-1])
+    again = rb.robustness(P, tuned, TASK, samples=4, q_end=q_end)
+    np.testing.assert_allclose(r["alpha"], again.alpha, rtol=0, atol=1e-12)
+    own = rb.robustness(P, plan, TASK, samples=4)
+    np.testing.assert_array_equal(r["params/E_beam"], own.sample_params["E_beam"])
+    assert r["untuned_success_rate"] == own.success_rate

@@ -32,6 +32,11 @@ def register(subparsers) -> None:
     r.add_argument("--sweep", nargs="+", type=float, default=None, metavar="PCT",
                    help="also the success rate against the stiffness mismatch (E_beam, C10..C30) at these "
                         "levels [%%], with 64 samples each")
+    r.add_argument("--tune", nargs="?", type=int, const=12, default=None, metavar="ITER",
+                   help="first re-tune the plan's feed-forward for the perturbed robots (robustness."
+                        "tune_feedforward, ITER Adam steps, default 12) and judge the re-tuned plan; the "
+                        "file's own plan is judged on the same draws for comparison, and R.h5 holds the "
+                        "re-tuned plan and its TVLQR schedule (group /tuned)")
     r.add_argument("--out", required=True, help="output R.h5 (a figure R.png beside it)")
     r.add_argument("--quiet", action="store_true", help="no report on stdout")
     r.set_defaults(func=cmd_robustness)
@@ -65,6 +70,12 @@ def cmd_robustness(args) -> int:
 
     if args.samples < 1:
         raise UserError(f"--samples {args.samples} must be >= 1")
+    if args.tune is not None and (args.controller != "tvlqr" or args.tune < 1):
+        raise UserError(f"--tune {args.tune} re-tunes the plan for the TVLQR designed here: it needs "
+                        "--controller tvlqr and at least 1 iteration")
+    for v in args.sweep or ():
+        if not (math.isfinite(v) and 0 <= v < 100):
+            raise UserError(f"--sweep level {v!r} must be in [0, 100) %")
     setting = _setting(args)
     try:
         io.check_writable(args.out)
@@ -85,30 +96,51 @@ def cmd_robustness(args) -> int:
     if schedule is not None and args.rate is None:
         setting = setting.replace(rate_hz=schedule.rate_hz)
     kind = "tvlqr" if args.controller == "stored" else args.controller
+    tuned = None
     try:
-        result = rb.robustness(tp.params, tp.plan, tp.task, samples=args.samples, controller=kind, setting=setting,
-                               seed=args.seed, distribution=distribution, schedule=schedule,
-                               parametrization=tp.parametrization)
+        if args.tune is not None:
+            tr = rb.tune_feedforward(tp.params, tp.plan, tp.task, setting=setting, iterations=args.tune,
+                                     seed=args.seed + 1, parametrization=tp.parametrization,
+                                     distribution=distribution, quiet=args.quiet)
+            untuned = rb.robustness(tp.params, tp.plan, tp.task, samples=args.samples, setting=setting,
+                                    seed=args.seed, distribution=distribution, parametrization=tp.parametrization)
+            schedule = rb.design_for_task(tp.params, tr.plan, tp.task, setting=setting)
+            tuned = (tr, schedule, untuned, tp.task, tp.parametrization)
+        judged = tp.plan if tuned is None else tuned[0].plan
+        q_end = None if tuned is None else tp.plan.q[-1]  # a re-tuned move is judged on the original end pose
+        if tuned is not None and not tuned[0].kept:  # the plan as given: judged above on the same draws
+            result = tuned[2]
+        else:
+            result = rb.robustness(tp.params, judged, tp.task, samples=args.samples, controller=kind,
+                                   setting=setting, seed=args.seed, distribution=distribution, schedule=schedule,
+                                   parametrization=tp.parametrization, q_end=q_end)
         if args.sweep:
-            for v in args.sweep:
-                if not (math.isfinite(v) and 0 <= v < 100):
-                    raise UserError(f"--sweep level {v!r} must be in [0, 100) %")
-            sweep = rb.mismatch_sweep(tp.params, tp.plan, tp.task, [v / 100 for v in args.sweep], samples=64,
+            sweep = rb.mismatch_sweep(tp.params, judged, tp.task, [v / 100 for v in args.sweep], samples=64,
                                       controller=kind, setting=setting, seed=args.seed,
-                                      parametrization=tp.parametrization)
+                                      parametrization=tp.parametrization, q_end=q_end)
             result = result._replace(sweep=sweep)
     except ValueError as exc:  # RateError, MismatchError, GoalError, ConfigError
         raise UserError(str(exc)) from None
     try:
-        rio.write_robustness(args.out, result, source=str(args.trajectory))
+        rio.write_robustness(args.out, result, source=str(args.trajectory), tuned=tuned)
     except io.FileError as exc:
         raise UserError(str(exc)) from None
     fig = pathlib.Path(args.out).with_suffix(".png")
     from ..plots._robustness import plot_robustness
 
-    plot_robustness(result, fig, title=f"{pathlib.Path(args.trajectory).name}: {kind} at "
+    plot_robustness(result, fig, title=f"{pathlib.Path(args.trajectory).name}{' re-tuned' if tuned else ''}: {kind} at "
                                        f"{setting.rate_hz:g} Hz, {args.samples} samples")
     if not args.quiet:
+        if tuned is not None:
+            print(f"untuned plan: {summary_line(tuned[2])}")
+            tr = tuned[0]
+            batch = (f"batch with {tr.field} at its {'top' if tr.score > 0 else 'bottom'} end" if tr.field
+                     else "random batch")
+            check = "" if tr.screen_rates is None else (
+                f"; on the screening's draws {100 * tr.screen_rates[0]:.1f} % -> {100 * tr.screen_rates[1]:.1f} %"
+                + ("" if tr.kept else ", worse, so the file's own plan is kept"))
+            print(f"re-tuned plan ({len(tr.loss) - 1} steps, {batch}, loss {tr.loss[0]:.3g} -> "
+                  f"{tr.loss.min():.3g}{check}): ", end="")
         print(summary_line(result))
         print(f"wrote {args.out} and {fig}")
     return 0

@@ -14,7 +14,14 @@ R.h5 (``dejax robustness``): root attributes ``success_rate``, ``samples``, ``co
 ``params/<field>`` (S,) of every sampled plant, ``errors/<name>`` (S,), ``success`` (S,),
 ``saturated_share`` (S,), ``t`` (N,), ``alpha`` (S, N) [rad], ``percentiles/<name>`` for the 5,
 50, 95 and 99th percentile (with ``percentiles.attrs['levels']``), and an optional ``sweep``
-group (success against mismatch scale).
+group (success against mismatch scale). A run with ``--tune`` judges the re-tuned plan and adds
+the root attribute ``untuned_success_rate`` (the file's own plan on the same draws) and a
+``tuned`` group: ``t``, ``planned/{q,qd,qdd,u}`` (the re-tuned plan on the original grid),
+``loss`` (per iterate), ``theta``, and ``controller`` (its TVLQR schedule, the layout above), with
+the attributes ``task`` and ``parametrization`` (as a trajectory file's, so ``read_plan(R.h5,
+"tuned")`` reads it as one), ``q_end`` (the original plan's end pose, the target a move is judged
+on), ``screened_field``, ``screened_score`` (``robustness.screened_plants``), ``kept`` and
+``screen_success_rates`` (``robustness.TuneResult``).
 
 Every file is written as ``NAME.partial`` and renamed when complete; input files are only read.
 """
@@ -154,8 +161,12 @@ def read_controller(path_or_group) -> Any:
         return read(f, repr(str(path_or_group)))
 
 
-def write_robustness(path: str | os.PathLike, result, *, source: str = "") -> None:
+def write_robustness(path: str | os.PathLike, result, *, source: str = "", tuned=None) -> None:
     """Write a ``robustness.RobustnessResult`` as R.h5 (module docstring), atomically.
+
+    Args:
+        tuned: for a re-tuned plan, ``(TuneResult, GainSchedule, untuned RobustnessResult, task dict,
+            parametrization)``.
 
     Raises:
         FileError: the path cannot be written.
@@ -189,6 +200,22 @@ def write_robustness(path: str | os.PathLike, result, *, source: str = "") -> No
             s = f.create_group("sweep")
             for name, v in result.sweep.items():
                 s[name] = np.asarray(v)
+        if tuned is not None:
+            tr, schedule, untuned, task, parametrization = tuned
+            f.attrs["untuned_success_rate"] = float(untuned.success_rate)
+            g = f.create_group("tuned")
+            g.attrs["task"] = json.dumps(task)
+            g.attrs["parametrization"] = str(parametrization)
+            g.attrs["q_end"] = np.asarray(untuned.goal["q_end"], float)
+            g.attrs["screened_field"], g.attrs["screened_score"] = tr.field, float(tr.score)
+            g.attrs["kept"] = bool(tr.kept)  # False: the re-tuning did worse on the screening, the plan is the original
+            if tr.screen_rates is not None:
+                g.attrs["screen_success_rates"] = np.asarray(tr.screen_rates, float)
+            g["t"] = np.asarray(tr.plan.t)
+            for name in ("q", "qd", "qdd", "u"):
+                g[f"planned/{name}"] = np.asarray(getattr(tr.plan, name))
+            g["loss"], g["theta"] = np.asarray(tr.loss), np.asarray(tr.theta)
+            write_controller(g, schedule)
 
     atomic_h5(path, write)
 

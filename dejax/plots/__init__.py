@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
 
 import numpy as np
 from matplotlib.backend_bases import FigureCanvasBase
 from matplotlib.figure import Figure
+from matplotlib.layout_engine import ConstrainedLayoutEngine, TightLayoutEngine
+from matplotlib.ticker import LogFormatterSciNotation
 
 STABLE, UNSTABLE = "tab:blue", "tab:red"
 
@@ -41,12 +44,45 @@ def figure_path(path) -> pathlib.Path:
     return path
 
 
+_SUPERSCRIPT = str.maketrans("-0123456789.", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹·")
+
+
+class PlainLogFormatter(LogFormatterSciNotation):
+    """Log-axis tick labels as plain text (``10⁻⁸``, ``3×10⁻⁸``) rather than mathtext.
+
+    The same labels as matplotlib's default, without parsing a mathtext expression per tick
+    (the slowest part of drawing a small figure).
+    """
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        m = re.fullmatch(r"\$\\mathdefault\{(.*)\}\$", label)
+        if m is None:
+            return label
+        body = m.group(1).replace("\\times", "×")
+        return re.sub(r"\^\{([^}]*)\}", lambda e: e.group(1).translate(_SUPERSCRIPT), body)
+
+
+def log_axis(ax, axis: str = "y") -> None:
+    """Put ``ax``'s ``axis`` ("x" or "y") on a log scale with ``PlainLogFormatter`` labels."""
+    getattr(ax, f"set_{axis}scale")("log")
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    target.set_major_formatter(PlainLogFormatter())
+    target.set_minor_formatter(PlainLogFormatter(labelOnlyBase=False))
+
+
 def _save(fig, path) -> pathlib.Path:
-    """Save under ``NAME.partial`` and rename, so no half-written figure is left; returns the file written."""
+    """Save under ``NAME.partial`` and rename, so no half-written figure is left; returns the file written.
+
+    A figure laid out at draw time (``Figure(layout="tight")`` or ``"constrained"``) is drawn once as
+    laid out; any other is cropped to its contents (``bbox_inches="tight"``, which draws it twice).
+    """
     path = figure_path(path)
     tmp = path.with_name(path.name + ".partial")
+    laid_out = isinstance(fig.get_layout_engine(), (TightLayoutEngine, ConstrainedLayoutEngine))
+    bbox = None if laid_out else "tight"
     try:
-        fig.savefig(tmp, format=path.suffix[1:].lower(), dpi=130, bbox_inches="tight")
+        fig.savefig(tmp, format=path.suffix[1:].lower(), dpi=130, bbox_inches=bbox)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -95,7 +131,7 @@ def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.P
     pl, cl = result.plan, result.closed_loop
     t = np.asarray(pl.t)
     q, qc = np.asarray(pl.q), np.asarray(cl.q)
-    fig = Figure(figsize=(12, 9))
+    fig = Figure(figsize=(12, 9), layout="tight")
     axs = fig.subplots(3, 2, sharex=True)
     scale = [(1e3, "qx [mm]"), (1e3, "qy [mm]"), (180 / np.pi, "α [deg]")]
     for k, (s, lab) in enumerate(scale):
@@ -125,7 +161,8 @@ def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.P
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     ax = axs[2, 1]
-    ax.semilogy(t, np.maximum(np.linalg.norm((qc - q) * np.array([1, 1, params.a]), axis=1), 1e-16))
+    ax.plot(t, np.maximum(np.linalg.norm((qc - q) * np.array([1, 1, params.a]), axis=1), 1e-16))
+    log_axis(ax)
     ax.set_ylabel("|q − q_planned| [m]")
     ax.grid(alpha=0.3)
     for ax in axs[2]:
@@ -142,17 +179,17 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> pathli
     plan) against gradient iteration (log scale)."""
     labels = {"violation": "planned-input violation [û²]", "settle": "settle error (scaled)"}
     second = "violation" if "violation" in history else "settle"
-    fig = Figure(figsize=(9, 3.2))
+    fig = Figure(figsize=(9, 3.2), layout="tight")
     ax = fig.subplots(1, 2)
     for a, key, label in ((ax[0], "loss", "loss"), (ax[1], second, labels[second])):
         v = np.asarray(history[key], float)
-        a.semilogy(np.arange(len(v)), np.where(v > 0, v, np.nan), marker=".")
+        a.plot(np.arange(len(v)), np.where(v > 0, v, np.nan), marker=".")
+        log_axis(a)
         a.set_xlabel("iteration")
         a.set_ylabel(label)
         a.grid(True, which="both", alpha=0.3)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     return _save(fig, path)
 
 

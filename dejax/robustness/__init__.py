@@ -38,7 +38,7 @@ from ._setting import (
     parse_mismatch,
     sample_plants,
 )
-from ._tune import TuneResult, tune_feedforward
+from ._tune import MIN_SCORE, SCREEN_EDGE, TuneResult, edge_batch, influential_field, screened_plants, tune_feedforward
 
 __all__ = [
     "ARRIVAL_TOL",
@@ -48,11 +48,13 @@ __all__ = [
     "DEFAULT_SETTING",
     "REST_TOL",
     "REST_WINDOW_S",
+    "SCREEN_EDGE",
     "SIDE_TOLERANCES",
     "SINE_TOLERANCES",
     "STIFFNESS_FIELDS",
     "Goal",
     "GoalError",
+    "MIN_SCORE",
     "MismatchError",
     "RobustnessResult",
     "RobustnessSetting",
@@ -61,14 +63,17 @@ __all__ = [
     "check_mismatch",
     "default_tolerances",
     "design_for_task",
+    "edge_batch",
     "equilibrium",
     "fields_of",
     "goal_of_task",
+    "influential_field",
     "judge",
     "make_controller",
     "mismatch_sweep",
     "parse_mismatch",
     "robustness",
     "sample_plants",
+    "screened_plants",
     "tune_feedforward",
 ]

@@ -362,16 +362,18 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
 
 def mismatch_sweep(nominal: Params, plan: PlanSamples, task: dict, scales, *, samples: int = 64,
                    controller: str = "tvlqr", setting: RobustnessSetting = DEFAULT_SETTING, seed: int = 0,
-                   fields: tuple = ("E_beam", "C10", "C20", "C30"), parametrization: str = "input") -> dict:
+                   fields: tuple = ("E_beam", "C10", "C20", "C30"), parametrization: str = "input",
+                   q_end=None) -> dict:
     """Success rate against the mismatch level of ``fields`` (the rest of ``setting`` unchanged).
 
     Args:
         scales: mismatch fractions (e.g. ``[0, 0.02, 0.05, 0.1]`` for 0 to ±10 %).
+        q_end: rest-to-rest target configuration (as ``robustness``).
 
     Returns:
         ``{"scale": f64[M], "success_rate": f64[M]}``.
     """
     rates = [robustness(nominal, plan, task, samples=samples, controller=controller,
                         setting=setting.scaled(float(s), fields), seed=seed,
-                        parametrization=parametrization).success_rate for s in scales]
+                        parametrization=parametrization, q_end=q_end).success_rate for s in scales]
     return {"scale": np.asarray(scales, float), "success_rate": np.asarray(rates, float)}
