@@ -240,17 +240,29 @@ def judge(goal: Goal, t, q, qd, u, u_law, u_max: float, hold_s: float) -> tuple:
         sp = np.abs(qd[:, -n_win:])
         errors = {"qx_end": err[:, 0], "qy_end": err[:, 1], "alpha_end": err[:, 2],
                   "speed_xy": sp[:, :, :2].max(axis=(1, 2)), "speed_alpha": sp[:, :, 2].max(axis=1)}
-        arrived = (err <= np.asarray(ARRIVAL_TOL)).all(axis=1)
-        at_rest = (errors["speed_xy"] <= REST_TOL[0]) & (errors["speed_alpha"] <= REST_TOL[2])
-        ok = arrived & at_rest
     else:
         inside = t <= goal.duration + 1e-9
         want = goal.alpha_at(t[inside])
-        track = np.abs(q[:, inside, 2] - want[None]).max(axis=1)
-        errors = {"alpha_track": track}
-        ok = track <= goal.sine_tol
+        errors = {"alpha_track": np.abs(q[:, inside, 2] - want[None]).max(axis=1)}
     errors = {k: np.where(finite, v, np.inf) for k, v in errors.items()}
-    return ok & finite & u_in, errors, sat, u_in
+    return (error_ratio(goal, errors) <= 1.0) & finite & u_in, errors, sat, u_in
+
+
+_REST_TOLERANCES = {"qx_end": ARRIVAL_TOL[0], "qy_end": ARRIVAL_TOL[1], "alpha_end": ARRIVAL_TOL[2],
+                    "speed_xy": REST_TOL[0], "speed_alpha": REST_TOL[2]}
+
+
+def error_ratio(goal: Goal, errors: dict) -> np.ndarray:
+    """Each sample's largest error over its tolerance, f64[S]: at most 1 where the goal is met (u ∈ U
+    aside), inf for a diverged sample.
+
+    Args:
+        goal: the task's goal.
+        errors: ``judge``'s errors, ``{name: f64[S]}``.
+    """
+    if goal.kind == "sine":
+        return np.asarray(errors["alpha_track"]) / goal.sine_tol
+    return np.max([np.asarray(errors[k]) / tol for k, tol in _REST_TOLERANCES.items()], axis=0)
 
 
 def design_for_task(nominal: Params, plan: PlanSamples, task: dict, *, rate_hz: float | None = None,

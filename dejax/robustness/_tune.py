@@ -51,6 +51,7 @@ from ._montecarlo import (
     GoalError,
     default_tolerances,
     equilibrium,
+    error_ratio,
     goal_of_task,
 )
 from ._montecarlo import robustness as _robustness
@@ -133,13 +134,9 @@ def _log_range(setting: RobustnessSetting, name: str) -> tuple[float, float]:
 
 
 def _badness(result, goal) -> np.ndarray:
-    """Each Monte-Carlo sample's largest error over its tolerance (> 1: failed on that error), f64[S]."""
-    e = result.errors
-    if goal.kind == "sine":
-        bad = e["alpha_track"] / goal.sine_tol
-    else:
-        bad = np.max([e["qx_end"] / ARRIVAL_TOL[0], e["qy_end"] / ARRIVAL_TOL[1], e["alpha_end"] / ARRIVAL_TOL[2],
-                      e["speed_xy"] / REST_TOL[0], e["speed_alpha"] / REST_TOL[2]], axis=0)
+    """Each Monte-Carlo sample's largest error over its tolerance (> 1: failed on that error; a
+    diverged sample 1e6), f64[S]."""
+    bad = error_ratio(goal, result.errors)
     return np.where(np.isfinite(bad), bad, 1e6)
 
 
