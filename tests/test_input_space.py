@@ -18,6 +18,7 @@ import pytest
 
 from dejax import planning, simulate, workspace
 from dejax.planning import input_space
+from dejax.planning.input_space import _library
 from reference import input_error_by_finite_differences, zero_dynamics_relative_residual
 
 pytestmark = pytest.mark.slow
@@ -398,6 +399,43 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
     np.testing.assert_array_equal(starts[0][0], entry.theta)
     assert r.path.config == input_space.library_config(cfg, entry) and r.path.config.adam_iter == 0
     assert r.path.guess.startswith("library: alpha")
+
+
+def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypatch):
+    # A failed try from a library entry whose loss fell by BASIN_DROP is continued by LM from its last
+    # θ for CONTINUE_ITER steps, with the terminal term, before the chain (in the entry's basis; a
+    # success there ends the chain, and the path names the entry and the continuation's config); one
+    # whose loss fell less goes straight on to the chain.
+    task, theta = fig4
+    cfg = input_space.InputSpaceConfig()
+    entry = input_space.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), 2.0,
+                                 cfg._replace(basis=24, w_end=0.1), np.full((2, 24), 0.5))
+    ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
+    for drop, continued in ((2.0 * _library.BASIN_DROP, True), (0.5 * _library.BASIN_DROP, False)):
+        seen, starts = [], []
+
+        def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
+            seen.append((c.max_iter, c.basis))
+            starts.append(None if theta0 is None else np.array(theta0))
+            first = len(seen) == 1  # the try from the entry fails, with its loss falling by drop
+            th = (theta0[0] + 1.0) if first else (np.asarray(theta) if theta0 is None else theta0[0])
+            hist = {"loss": np.array([1000.0, 1000.0 / drop] if first else [1.0])}
+            return [input_space.InputSpaceResult(th, not first, 7, 0, hist, 2.0) for _ in ts]
+
+        monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
+        r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
+                                   float(task.q_end[2]), 2.0, cfg=cfg, library=(entry,))
+        assert seen[0] == (_library.LIBRARY_ITER, 24) and r.iterations == 14
+        if continued:
+            assert seen[1] == (_library.CONTINUE_ITER, 24) and len(seen) == 2
+            np.testing.assert_array_equal(starts[1][0], entry.theta + 1.0)
+            more = input_space.continuation_config(input_space.library_config(cfg, entry))
+            assert more.max_iter == _library.CONTINUE_ITER and more.w_end == 0.1  # the entry's own terminal weight
+            assert input_space.continuation_config(cfg).w_end == input_space.RESTART_W_END  # added where it had none
+            assert r.path.config == more and r.path.guess.startswith("library:")
+        else:
+            assert seen[1] == (cfg.max_iter, cfg.basis) and starts[1] is None and len(seen) == 2
+            assert r.path.guess == input_space.FIRST_GUESS
 
 
 def test_refit_keeps_the_bump_sum(params):

@@ -9,6 +9,8 @@ tracked results).
 """
 
 from ._library import (
+    BASIN_DROP,
+    CONTINUE_ITER,
     DURATION_RATIO,
     LIBRARY_FILE,
     LIBRARY_ITER,
@@ -17,6 +19,8 @@ from ._library import (
     SINE_RATIO,
     Crossing,
     Guess,
+    continuation_config,
+    in_basin,
     library_config,
     nearest,
     read_library,
@@ -90,6 +94,6 @@ __all__ = [
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "samples", "segment",
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
     "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "MAX_SINE_DISTANCE_DEG", "SINE_RATIO", "Crossing", "Guess", "FIRST_GUESS",
-    "library_config",
+    "BASIN_DROP", "CONTINUE_ITER", "continuation_config", "in_basin", "library_config",
     "nearest", "read_library", "shipped", "warm_start", "write_library",
 ]

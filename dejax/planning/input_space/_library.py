@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._optimise import SINE_RESTART_U_FRAC
+from ._optimise import RESTART_W_END, SINE_RESTART_U_FRAC
 from ._parametrization import REST_TO_REST, InputSpaceConfig, Task
 
 LIBRARY_FILE = pathlib.Path(__file__).with_name("crossings.json")
@@ -40,6 +40,31 @@ DURATION_RATIO = 1.5
 
 LIBRARY_ITER = 150
 """Levenberg–Marquardt steps of the try from a library guess, before the cold chain."""
+
+BASIN_DROP = 100.0
+"""A failed rest-to-rest try from a library guess whose loss fell by at least this factor (its lowest
+over its first) has found the solution's basin and is continued (``CONTINUE_ITER``) before the cold
+chain: through the unstable snap the valley is long and narrow, and how many steps LM needs along it
+depends on round-off (the loss's RK4 step, the summation order)."""
+
+CONTINUE_ITER = 300
+"""Levenberg–Marquardt steps of the continuation of a try that found the basin (``BASIN_DROP``)."""
+
+
+def continuation_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
+    """The settings of the continuation of a try from a library guess (``BASIN_DROP``): the try's own,
+    ``CONTINUE_ITER`` steps, with the terminal term at least ``RESTART_W_END`` (it aims at the
+    arrival test itself, as the restart chain's second try does)."""
+    return cfg._replace(max_iter=CONTINUE_ITER, w_end=max(cfg.w_end, RESTART_W_END))
+
+
+def in_basin(loss: np.ndarray) -> bool:
+    """A try's loss history (every evaluated iterate, the first at the guess) fell by ``BASIN_DROP``."""
+    loss = np.asarray(loss, float)
+    finite = loss[np.isfinite(loss)]
+    return bool(loss.size > 1 and np.isfinite(loss[0]) and finite.size
+                and finite.min() * BASIN_DROP <= loss[0])
+
 
 MAX_SINE_DISTANCE_DEG = 4.0
 """The farthest sine entry used as a guess: ``|Δamplitude| + |Δcentre|`` [deg]."""

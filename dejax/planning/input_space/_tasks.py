@@ -16,7 +16,7 @@ from .._endpoints import equilibrium_at
 from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
-from ._library import warm_start
+from ._library import continuation_config, in_basin, warm_start
 from ._objective import end_error, end_tolerance
 from ._optimise import (
     PROGRAMS,
@@ -29,6 +29,7 @@ from ._optimise import (
     restarts,
 )
 from ._parametrization import (
+    REST_TO_REST,
     TRACK_SINE,
     InputSpaceConfig,
     Task,
@@ -222,9 +223,16 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         guesses = {i: g for i in members if (g := warm_start(tasks[i], cfg, library)) is not None}
         for c in dict.fromkeys(g.config for g in guesses.values()):  # first, LM from the nearest entry
             ks = [i for i, g in guesses.items() if g.config == c]
-            for i, r in zip(ks, run(ks, c, np.stack([guesses[i].theta for i in ks]))):
-                if r.success or _sine_close_enough(tasks[i], r, c):
-                    chosen[i], labels[i] = (r, c), guesses[i].label
+            out = {i: (r, c) for i, r in zip(ks, run(ks, c, np.stack([guesses[i].theta for i in ks])))}
+            deeper = [i for i, (r, _) in out.items() if not r.success and int(tasks[i].kind) == REST_TO_REST
+                      and in_basin(r.history["loss"])]
+            if deeper:  # continued along the basin's valley, from each try's last iterate
+                more = continuation_config(c)
+                out.update({i: (r, more) for i, r in zip(deeper, run(deeper, more,
+                                                                     np.stack([out[i][0].theta for i in deeper])))})
+            for i, (r, ci) in out.items():
+                if r.success or _sine_close_enough(tasks[i], r, ci):
+                    chosen[i], labels[i] = (r, ci), guesses[i].label
         pending = [i for i in members if chosen[i] is None]
         final: list[dict] = []  # per try: task → its final θ
         for n, (c, warm) in enumerate(attempts):

@@ -1,0 +1,53 @@
+"""Crossing outcomes that do not hang on round-off: the same task succeeds with the loss's RK4 step
+halved, and under a perturbation of the model at the size of a change of summation order."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dejax.planning import input_space
+from dejax.planning.input_space import _library
+
+# -23.5 -> 24 deg in 2 s is 1.04 deg (in total) from the shipped Fig. 4 entry. With the loss's step
+# at 5e-4 s the try from the entry arrives within LIBRARY_ITER steps (tests/test_library.py); with
+# the step halved it does not, and the continuation of a try that found the basin
+# (_library.BASIN_DROP) is what makes the outcome the same.
+NEIGHBOUR = (np.radians(-23.5), np.radians(24.0), 2.0)
+
+
+def _plan(params, ws, cfg):
+    a, b, T = NEIGHBOUR
+    return input_space.input_task(params, ws["q"], ws["u"], ws["stable"], "quintic", a, b, T, 0.0, cfg)
+
+
+def _assert_solved(r):
+    assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
+    assert r.path.guess.startswith("library: alpha -24.27 -> +24.27 deg T=2 s"), r.path.guess  # not the cold chain
+    assert r.iterations <= _library.LIBRARY_ITER + _library.CONTINUE_ITER
+
+
+@pytest.mark.slow
+def test_a_crossing_next_to_an_entry_is_solved_with_the_loss_step_halved(params, paper_workspace):
+    # The plan is judged at the closed loop's 1e-4 s step as always; only the loss's RK4 step changes.
+    cfg = input_space.default_config("quintic")._replace(dt=2.5e-4)
+    _assert_solved(_plan(params, paper_workspace, cfg))
+
+
+@pytest.mark.slow
+def test_a_crossing_next_to_an_entry_is_solved_on_a_model_perturbed_by_round_off(params, paper_workspace):
+    # E_beam and the C_i scaled by 1 + 4 eps: the model is the same to round-off (1e-15 relative, the
+    # size of a change of summation order in G), but every rollout of the loss rounds differently.
+    eps = 4 * np.finfo(float).eps
+    p = dataclasses.replace(params, **{f: getattr(params, f) * (1 + eps) for f in ("E_beam", "C10", "C20", "C30")})
+    assert p != params
+    _assert_solved(_plan(p, paper_workspace, input_space.default_config("quintic")))
+
+
+def test_in_basin_needs_the_loss_to_fall_by_basin_drop():
+    drop = _library.BASIN_DROP
+    assert _library.in_basin([2000.0, 500.0, 2000.0 / drop])
+    assert not _library.in_basin([2000.0, 500.0, 2.0 * 2000.0 / drop])
+    assert not _library.in_basin([2000.0])  # no step taken
+    assert not _library.in_basin([np.inf, 1.0])  # a diverged guess has no basin to speak of
+    assert _library.in_basin([2000.0, np.nan, 1.0])  # a diverged trial is skipped
