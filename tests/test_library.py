@@ -163,7 +163,7 @@ def test_shipped_entries_are_verified_plans_and_their_mirrors_too(params):
 
 @pytest.mark.slow
 def test_a_crossing_next_to_an_entry_is_solved_from_it(params, paper_workspace):
-    # -23.5 -> 24 deg in 2 s is 1.0 deg (in total) from the shipped Fig. 4 entry: the try from the
+    # -23.5 -> 24 deg in 2 s is 1.04 deg (in total) from the shipped Fig. 4 entry: the try from the
     # library arrives within its LIBRARY_ITER steps; the plan is checked at 1e-4 s. (With the loss's
     # RK4 step halved to 2.5e-4 s it needs its continuation: tests/test_roundoff.py.)
     ws = paper_workspace

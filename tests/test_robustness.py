@@ -84,7 +84,25 @@ def test_judge_rest_and_sine():
     q[0, :, 2] = amp * np.sin(2 * np.pi * t) + 0.9 * sine.sine_tol
     assert rb.judge(sine, t, q, qd[:1], u[:1], u[:1], float(P.u_max), 0.0)[0].tolist() == [True]
     q[0, 3, 2] += 0.2 * sine.sine_tol
-    assert rb.judge(sine, t, q, qd[:1], u[:1], u[:1], float(P.u_max), 0.0)[0].tolist() == [False]
+    ok, errors, _, _ = rb.judge(sine, t, q, qd[:1], u[:1], u[:1], float(P.u_max), 0.0)
+    assert ok.tolist() == [False]
+    np.testing.assert_allclose(rb.error_ratio(sine, errors), [1.1], rtol=1e-12)
+
+
+def test_error_ratio_is_the_largest_error_over_its_tolerance():
+    # Rest: each error over its own tolerance (ARRIVAL_TOL, REST_TOL), the largest; at 1 exactly the
+    # goal is met; a diverged sample (inf) fails. A sine of amplitude 0 has a zero tolerance: met by a
+    # zero error only.
+    names = ("qx_end", "qy_end", "alpha_end", "speed_xy", "speed_alpha")
+    tols = (*rb.ARRIVAL_TOL, rb.REST_TOL[0], rb.REST_TOL[2])
+    rest = rb.Goal("rest", np.zeros(3), 0.0, 0.0, 0.0, 0.5)
+    for k, (name, tol) in enumerate(zip(names, tols)):
+        errors = {n: np.array([0.5 * s, 0.0, 0.0]) for n, s in zip(names, tols)}
+        errors[name] = np.array([3.0 * tol, tol, np.inf])
+        np.testing.assert_allclose(rb.error_ratio(rest, errors), [3.0, 1.0, np.inf], rtol=1e-12)
+    flat = rb.Goal("sine", np.zeros(3), 0.0, 1.0, 0.0, 1.0)
+    assert flat.sine_tol == 0.0
+    assert rb.error_ratio(flat, {"alpha_track": np.array([0.0, 1e-9])}).tolist() == [0.0, np.inf]
 
 
 def _trajectory_file(path):

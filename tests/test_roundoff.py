@@ -9,10 +9,9 @@ import pytest
 from dejax.planning import input_space
 from dejax.planning.input_space import _library
 
-# -23.5 -> 24 deg in 2 s is 1.04 deg (in total) from the shipped Fig. 4 entry. With the loss's step
-# at 5e-4 s the try from the entry arrives within LIBRARY_ITER steps (tests/test_library.py); with
-# the step halved it does not, and the continuation of a try that found the basin
-# (_library.BASIN_DROP) is what makes the outcome the same.
+# -23.5 -> 24 deg in 2 s is 1.04 deg (in total) from the shipped Fig. 4 entry; at the loss's default
+# step it is solved from it (tests/test_library.py). How the try and its continuation
+# (_library.BASIN_DROP) fare with the step halved is in docs/benchmarks.md, "Round-off".
 NEIGHBOUR = (np.radians(-23.5), np.radians(24.0), 2.0)
 
 
@@ -37,7 +36,8 @@ def test_a_crossing_next_to_an_entry_is_solved_with_the_loss_step_halved(params,
 @pytest.mark.slow
 def test_a_crossing_next_to_an_entry_is_solved_on_a_model_perturbed_by_round_off(params, paper_workspace):
     # E_beam and the C_i scaled by 1 + 4 eps: the model is the same to round-off (1e-15 relative, the
-    # size of a change of summation order in G), but every rollout of the loss rounds differently.
+    # size of a change of summation order in G), but every rollout of the loss rounds differently. A
+    # guard on the path's sensitivity to round-off, whichever part of the planner solves it.
     eps = 4 * np.finfo(float).eps
     p = dataclasses.replace(params, **{f: getattr(params, f) * (1 + eps) for f in ("E_beam", "C10", "C20", "C30")})
     assert p != params

@@ -259,10 +259,16 @@ def error_ratio(goal: Goal, errors: dict) -> np.ndarray:
     Args:
         goal: the task's goal.
         errors: ``judge``'s errors, ``{name: f64[S]}``.
+
+    A zero tolerance (a sine of amplitude 0) is met by a zero error only (ratio 0, else inf).
     """
+    def over(x, tol):
+        x = np.asarray(x, float)
+        return x / tol if tol > 0 else np.where(x <= 0.0, 0.0, np.inf)
+
     if goal.kind == "sine":
-        return np.asarray(errors["alpha_track"]) / goal.sine_tol
-    return np.max([np.asarray(errors[k]) / tol for k, tol in _REST_TOLERANCES.items()], axis=0)
+        return over(errors["alpha_track"], goal.sine_tol)
+    return np.max([over(errors[k], tol) for k, tol in _REST_TOLERANCES.items()], axis=0)
 
 
 def design_for_task(nominal: Params, plan: PlanSamples, task: dict, *, rate_hz: float | None = None,

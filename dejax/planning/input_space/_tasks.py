@@ -202,7 +202,8 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     chain, then re-plan each at dt and track it. Each config first gets ``room_for_ends``; a task
     near a solved crossing of the shipped library (``warm_start``) is first tried from it
     (``library_config``), and goes on to the chain only if that try fails (a sine: ends farther
-    than ``SINE_PLAN_SHARE`` of its tolerance from the sine, as in the chain)."""
+    than ``SINE_PLAN_SHARE`` of its tolerance from the sine, as in the chain); a failed rest-to-rest
+    try whose loss fell by ``BASIN_DROP`` is first continued (``continuation_config``)."""
     cfgs = [room_for_ends(p, t, c) for t, c in zip(tasks, cfgs)]
     groups: dict = {}
     for i, (t, c) in enumerate(zip(tasks, cfgs)):
