@@ -8,9 +8,7 @@ import pytest
 
 from dejax import model
 from dejax.planning import input_space
-from dejax.planning.input_space import _library
-
-MIRROR = np.array([-1.0, 1.0, -1.0])  # qx → −qx, qy → qy, α → −α
+from dejax.planning.input_space import MIRROR, _library  # MIRROR: qx → −qx, qy → qy, α → −α
 
 
 def _entry(a_deg, b_deg, T, basis=16, seed=0):

@@ -156,6 +156,14 @@ def equilibrium_at(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha: fl
                         f"{lo:.2f} .. {hi:.2f} deg")
 
 
+def equilibrium_near(p: Params, alpha: float, q_guess: np.ndarray) -> np.ndarray | None:
+    """The point of the fixed-α slice reached from ``q_guess`` (f64[3]; its α is replaced by ``alpha``
+    [rad]) by minimum-norm Newton steps, f64[3]; None when it is not an equilibrium with u in U
+    (relative static residual above ``STATIC_TOL``, or an input outside U)."""
+    q, _, ok = _accepted(p, _solve_free(p, jnp.asarray(alpha, float), jnp.asarray(q_guess, float)))
+    return q if ok else None
+
+
 def equilibrium_with(p: Params, qy: float, alpha: float, qx_guess: float) -> np.ndarray:
     """The equilibrium with the given qy [m] and α [rad], its qx solved from ``qx_guess`` [m], f64[3]
     (the paper parametrization's start on its fitted qy(α)).

@@ -4,10 +4,11 @@ See ``docs/algorithms.md`` ("The input-space planner") for the method. The
 modules: ``_parametrization`` (tasks, settings, the inputs ``u(θ, t) ∈ U`` and
 the rollout), ``_objective`` (residuals and loss), ``_optimise`` (batched Adam
 and Levenberg–Marquardt, restarts), ``_library`` (the shipped solved crossings,
-first guesses) and ``_tasks`` (workspace requests to planned, checked and
+first guesses), ``_homotopy`` (the pose continuation from an entry) and ``_tasks`` (workspace requests to planned, checked and
 tracked results).
 """
 
+from ._homotopy import HOMOTOPY_DU, HOMOTOPY_MAX_STEPS, MIRROR, entry_ends, input_distance, pose_steps
 from ._library import (
     BASIN_DROP,
     CONTINUE_ITER,
@@ -96,4 +97,5 @@ __all__ = [
     "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "MAX_SINE_DISTANCE_DEG", "SINE_RATIO", "Crossing", "Guess", "FIRST_GUESS",
     "BASIN_DROP", "CONTINUE_ITER", "continuation_config", "in_basin", "library_config",
     "nearest", "read_library", "shipped", "warm_start", "write_library",
+    "HOMOTOPY_DU", "HOMOTOPY_MAX_STEPS", "MIRROR", "entry_ends", "input_distance", "pose_steps",
 ]

@@ -16,7 +16,8 @@ from .._endpoints import equilibrium_at
 from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
-from ._library import continuation_config, in_basin, warm_start
+from ._homotopy import pose_steps
+from ._library import continuation_config, in_basin, library_config, warm_start
 from ._objective import end_error, end_tolerance
 from ._optimise import (
     PROGRAMS,
@@ -203,7 +204,8 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     near a solved crossing of the shipped library (``warm_start``) is first tried from it
     (``library_config``), and goes on to the chain only if that try fails (a sine: ends farther
     than ``SINE_PLAN_SHARE`` of its tolerance from the sine, as in the chain); a failed rest-to-rest
-    try whose loss fell by ``BASIN_DROP`` is first continued (``continuation_config``)."""
+    try whose loss fell by ``BASIN_DROP`` is first continued (``continuation_config``), and one that
+    still fails is walked from the entry's end poses to the task's (``pose_steps``) before the chain."""
     cfgs = [room_for_ends(p, t, c) for t, c in zip(tasks, cfgs)]
     groups: dict = {}
     for i, (t, c) in enumerate(zip(tasks, cfgs)):
@@ -218,6 +220,20 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         for i, r in zip(ks, out):
             iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
         return out
+
+    def walk(i: int, guess, cfg: InputSpaceConfig) -> tuple | None:
+        """The pose continuation of task i from its guess's entry (``pose_steps``), each step LM from the
+        last one's θ with the step's ``room_for_ends``: ``((result, config), label)`` of its last step
+        (task i itself), or None when it is not needed, not possible, or a step fails."""
+        steps, theta = pose_steps(p, tasks[i], guess), guess.theta
+        for k, step in enumerate(steps):
+            c = library_config(room_for_ends(p, step, cfg), guess.entry)
+            r = optimise_batch(p, [step], c, theta[None], quiet=quiet)[0]
+            iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+            if not r.success:
+                return None
+            theta = np.asarray(r.theta)
+        return None if not steps else ((r, c), f"{guess.label}; pose continuation in {len(steps)} steps")
 
     for (_, cfg, _), members in groups.items():
         attempts = restarts(tasks[members[0]], cfg)
@@ -234,6 +250,10 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
             for i, (r, ci) in out.items():
                 if r.success or _sine_close_enough(tasks[i], r, ci):
                     chosen[i], labels[i] = (r, ci), guesses[i].label
+        for i in [i for i in guesses if chosen[i] is None and int(tasks[i].kind) == REST_TO_REST]:
+            walked = walk(i, guesses[i], cfg)
+            if walked is not None:
+                chosen[i], labels[i] = walked
         pending = [i for i in members if chosen[i] is None]
         final: list[dict] = []  # per try: task → its final θ
         for n, (c, warm) in enumerate(attempts):

@@ -1,0 +1,119 @@
+"""The pose continuation (``planning.input_space._homotopy``): its steps lie on the equilibrium
+surface, and the planner walks them from a library entry when the try from the entry fails."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dejax import model, workspace
+from dejax.planning import input_space
+from dejax.planning._endpoints import STATIC_TOL, equilibrium_near
+from dejax.planning.input_space import _homotopy, _library
+
+T = 1.0
+
+
+@pytest.fixture(scope="module")
+def suite_task(params):
+    """The benchmark suite's 1 s crossing -24.66° → 14.18° between its exact end poses, and an entry
+    between the 0 V poses (±24.27°) whose ends are held by very different inputs."""
+    qs = equilibrium_near(params, np.radians(-24.66), np.array([15.4153e-3, 35.8964e-3, 0.0]))
+    qe = equilibrium_near(params, np.radians(14.18), np.array([-13.8063e-3, 36.8451e-3, 0.0]))
+    task = input_space.make_task(params, qs, qe, T)
+    cfg = input_space.default_config("quintic")
+    entry = input_space.Crossing(np.asarray(workspace.rest_pose(params, 1)), np.asarray(workspace.rest_pose(params, -1)),
+                                 T, cfg._replace(basis=32, w_end=0.1), np.full((2, 32), 0.25))
+    return task, entry, cfg
+
+
+def _relative_static_residual(p, q):
+    q = jnp.asarray(q)
+    u = model.static_input(p, q)
+    return float(jnp.linalg.norm(model.static_residual(p, q, u)) / model.force_scale(p, q))
+
+
+def test_pose_steps_walk_on_the_equilibrium_surface(params, suite_task):
+    # ⌈d / HOMOTOPY_DU⌉ steps; the last is the task itself; each step's ends are equilibria (relative
+    # static residual ≤ STATIC_TOL) at the blended angle (to 1e-15 rad) with u in U, and no step moves
+    # an end's input by more than 1.5 HOMOTOPY_DU (the blend is linear in q, not in u).
+    task, entry, cfg = suite_task
+    guess = input_space.warm_start(task, cfg, (entry,))
+    assert guess is not None and not guess.mirrored
+    start = input_space.make_task(params, *_homotopy.entry_ends(guess), T)
+    d = _homotopy.input_distance(params, start, task)
+    assert d > 0.5  # the entry's end pose needs 0.03 û, the task's 0.59 û
+    steps = _homotopy.pose_steps(params, task, guess)
+    assert len(steps) == math.ceil(d / _homotopy.HOMOTOPY_DU) and steps[-1] is task
+    prev = start
+    for k, s in enumerate(steps, 1):
+        for q, a, b in ((s.q_start, start.q_start, task.q_start), (s.q_end, start.q_end, task.q_end)):
+            w = k / len(steps)
+            assert abs(float(q[2]) - ((1 - w) * float(a[2]) + w * float(b[2]))) <= 1e-15
+            assert _relative_static_residual(params, q) <= STATIC_TOL
+        u = np.concatenate([np.asarray(s.u_start), np.asarray(s.u_end)])
+        assert u.min() >= 0.0 and u.max() <= params.u_max
+        assert 0.0 < _homotopy.input_distance(params, prev, s) <= 1.5 * _homotopy.HOMOTOPY_DU
+        prev = s
+
+
+def test_pose_steps_of_a_mirrored_entry_are_mirror_images(params, suite_task):
+    task, entry, cfg = suite_task
+    m = _homotopy.MIRROR
+    mirrored = input_space.make_task(params, m * np.asarray(task.q_start), m * np.asarray(task.q_end), T)
+    guess = input_space.warm_start(mirrored, cfg, (entry,))
+    assert guess.mirrored
+    direct = _homotopy.pose_steps(params, task, input_space.warm_start(task, cfg, (entry,)))
+    steps = _homotopy.pose_steps(params, mirrored, guess)
+    assert len(steps) == len(direct)
+    for s, t in zip(steps, direct):
+        np.testing.assert_allclose(np.asarray(s.q_start), m * np.asarray(t.q_start), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(np.asarray(s.u_end), np.asarray(t.u_end)[::-1], rtol=0, atol=1e-12)
+
+
+def test_no_pose_steps_near_the_entry_or_too_far(params, suite_task, monkeypatch):
+    task, entry, cfg = suite_task
+    own = input_space.make_task(params, entry.q_start, entry.q_end, T)
+    assert _homotopy.pose_steps(params, own, input_space.warm_start(own, cfg, (entry,))) == []  # d = 0
+    monkeypatch.setattr(_homotopy, "HOMOTOPY_MAX_STEPS", 3)
+    assert _homotopy.pose_steps(params, task, input_space.warm_start(task, cfg, (entry,))) == []
+
+
+@pytest.mark.parametrize("failing_step", [None, 3])
+def test_a_failed_library_try_walks_the_poses_before_the_chain(params, suite_task, monkeypatch, failing_step):
+    # The try from the entry fails outside its basin: the planner walks the pose steps, the first from
+    # the entry's θ, each later one from the last step's. All succeed: the task is planned by the last step (the path names the entry, the
+    # continuation, and the last step's config). One fails: the walk stops there and the chain starts
+    # from the first guess.
+    task, entry, cfg = suite_task
+    n = len(_homotopy.pose_steps(params, task, input_space.warm_start(task, cfg, (entry,))))
+    seen = []
+
+    def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
+        seen.append((c.max_iter, c.basis, None if theta0 is None else np.array(theta0[0]), np.asarray(ts[0].q_end)))
+        walk = len(seen) - 1  # 0: the try from the entry; 1..n: the walk
+        th = np.full((2, c.basis), float(len(seen)))
+        ok = 1 <= walk <= n and walk != failing_step
+        hist = {"loss": np.array([1.0, 0.5])}  # a fall far short of BASIN_DROP
+        return [input_space.InputSpaceResult(th, ok, 5, 0, hist, 1.0)]
+
+    monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
+    ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
+    r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
+                               float(task.q_end[2]), T, cfg=cfg, library=(entry,))
+    np.testing.assert_array_equal(seen[0][2], entry.theta)
+    walked = seen[1:1 + (n if failing_step is None else failing_step)]
+    for k, (max_iter, basis, theta0, q_end) in enumerate(walked, 1):
+        assert (max_iter, basis) == (_library.LIBRARY_ITER, 32)
+        want = entry.theta if k == 1 else np.full((2, 32), float(k))  # from the entry, then the last step's result
+        np.testing.assert_array_equal(theta0, want)
+    if failing_step is None:
+        np.testing.assert_allclose(walked[-1][3], np.asarray(task.q_end), rtol=0, atol=1e-15)  # the task
+    if failing_step is None:
+        assert len(seen) == 1 + n and r.iterations == 5 * (1 + n)
+        assert r.path.guess.endswith(f"pose continuation in {n} steps")
+        assert r.path.config == input_space.library_config(input_space.room_for_ends(params, task, cfg), entry)
+    else:
+        assert seen[1 + failing_step][2] is None  # the chain's first try, from the first guess
+        assert r.path.guess == input_space.FIRST_GUESS
