@@ -51,3 +51,18 @@ def test_in_basin_needs_the_loss_to_fall_by_basin_drop():
     assert not _library.in_basin([2000.0])  # no step taken
     assert not _library.in_basin([np.inf, 1.0])  # a diverged guess has no basin to speak of
     assert _library.in_basin([2000.0, np.nan, 1.0])  # a diverged trial is skipped
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dt", [5e-4, 2.5e-4])
+def test_the_suite_1s_crossing_is_walked_from_the_library_at_both_loss_steps(params, paper_workspace, dt):
+    # The suite's -24.66 -> 14.18 deg in 1 s ends at poses held by inputs 0.4-0.6 u_max away from those of
+    # the nearest entry (-24.27 -> 24.27 deg, 1 s): the try from the entry fails, and the pose
+    # continuation (input_space.pose_steps) reaches it; before, it failed from the library and from the
+    # cold chain alike at 5e-4 s (docs/benchmarks.md, "Round-off").
+    cfg = input_space.default_config("quintic")._replace(dt=dt)
+    r = input_space.input_task(params, paper_workspace["q"], paper_workspace["u"], paper_workspace["stable"],
+                               "quintic", np.radians(-24.66), np.radians(14.18), 1.0, 0.0, cfg)
+    assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
+    assert r.path.guess.startswith("library: alpha -24.27 -> +24.27 deg T=1 s"), r.path.guess
+    assert "pose continuation" in r.path.guess, r.path.guess
