@@ -157,9 +157,18 @@ def equilibrium_at(p: Params, ws_q: np.ndarray, ws_stable: np.ndarray, alpha: fl
 
 
 def equilibrium_near(p: Params, alpha: float, q_guess: np.ndarray) -> np.ndarray | None:
-    """The point of the fixed-α slice reached from ``q_guess`` (f64[3]; its α is replaced by ``alpha``
-    [rad]) by minimum-norm Newton steps, f64[3]; None when it is not an equilibrium with u in U
-    (relative static residual above ``STATIC_TOL``, or an input outside U)."""
+    """The point of the fixed-α slice reached from ``q_guess`` by minimum-norm Newton steps.
+
+    Args:
+        p: model parameters.
+        alpha: the angle [rad]; it replaces ``q_guess``'s.
+        q_guess: the starting point [m, m, rad], f64[3].
+
+    Returns:
+        The equilibrium [m, m, rad], f64[3], or None when the point reached is not finite, has a
+        relative static residual above ``STATIC_TOL`` or an input outside U (to 1e-12 û). Unlike
+        ``equilibrium_at`` it does not walk along the slice to a bound of U.
+    """
     q, _, ok = _accepted(p, _solve_free(p, jnp.asarray(alpha, float), jnp.asarray(q_guess, float)))
     return q if ok else None
 

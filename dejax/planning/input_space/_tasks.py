@@ -87,7 +87,8 @@ class InputPath(NamedTuple):
     """What the ``input`` parametrization stores as its path: the coefficients, the task and
     how close the plan came to its goal: ``end_error`` (f64[6]) and, for a sine, ``track_deg``, the
     largest ``|α − α_ref|`` [deg] (NaN rest to rest); ``guess`` says where the optimisation that
-    succeeded started (``FIRST_GUESS``, or the library entry's ``Guess.label``)."""
+    succeeded started: ``FIRST_GUESS``, the library entry's ``Guess.label``, or that label followed by
+    ``"; pose continuation in K steps"`` (the last step, the task itself, started from step K − 1's θ)."""
 
     theta: np.ndarray
     task: Task
@@ -162,7 +163,8 @@ def input_batch(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
                 cfgs: list[InputSpaceConfig], dt: float = simulate.DEFAULT_DT, quiet: bool = True,
                 numbers: list[int] | None = None, library: tuple | None = None) -> list[TaskResult]:
     """``input_task`` for many tasks: the tasks of one kind, config and step count are optimised together
-    (``optimise_batch``), restarts included.
+    (``optimise_batch``), restarts included; the pose continuations (``pose_steps``) of tasks whose
+    library try failed run one task after another.
 
     Args:
         p, ws_q, ws_u, ws_stable, dt, quiet, library: as ``input_task``.
