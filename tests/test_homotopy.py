@@ -130,10 +130,11 @@ def test_a_failed_library_try_walks_the_poses_before_the_chain(params, suite_tas
     n = len(_homotopy.pose_steps(params, task, input_space.warm_start(task, cfg, (entry,))))
     first = entry.theta[::-1] if mirrored else entry.theta
     seen = []
+    chunks = _library.LIBRARY_ITER // _library.BASIN_CHECK  # the try from the entry, never in its basin
 
     def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
         seen.append((c.max_iter, c.basis, None if theta0 is None else np.array(theta0[0]), np.asarray(ts[0].q_end)))
-        walk = len(seen) - 1  # 0: the try from the entry; 1..n: the walk
+        walk = len(seen) - chunks  # <= 0: the try's chunks; 1..n: the walk
         th = np.full((2, c.basis), float(len(seen)))
         ok = 1 <= walk <= n and walk != failing_step
         hist = {"loss": np.array([1.0, 0.5])}  # a fall far short of BASIN_DROP
@@ -144,18 +145,19 @@ def test_a_failed_library_try_walks_the_poses_before_the_chain(params, suite_tas
     r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
                                float(task.q_end[2]), T, cfg=cfg, library=(entry,))
     np.testing.assert_array_equal(seen[0][2], first)
-    walked = seen[1:1 + (n if failing_step is None else failing_step)]
+    assert [s[:2] for s in seen[:chunks]] == [(_library.BASIN_CHECK, 32)] * chunks
+    walked = seen[chunks:chunks + (n if failing_step is None else failing_step)]
     for k, (max_iter, basis, theta0, q_end) in enumerate(walked, 1):
         assert (max_iter, basis) == (_library.LIBRARY_ITER, 32)
-        want = first if k == 1 else np.full((2, 32), float(k))  # from the entry, then the last step's result
+        want = first if k == 1 else np.full((2, 32), float(chunks + k - 1))  # the entry's, then the last step's
         np.testing.assert_array_equal(theta0, want)
     if failing_step is None:
         np.testing.assert_allclose(walked[-1][3], np.asarray(task.q_end), rtol=0, atol=1e-15)  # the task
     if failing_step is None:
-        assert len(seen) == 1 + n and r.iterations == 5 * (1 + n)
+        assert len(seen) == chunks + n and r.iterations == 5 * (chunks + n)
         assert r.path.guess.endswith(f"pose continuation in {n} steps")
         assert r.path.config == input_space.library_config(input_space.room_for_ends(params, task, cfg), entry)
     else:
-        assert seen[1 + failing_step][2] is None  # the chain's first try, from the first guess
+        assert seen[chunks + failing_step][2] is None  # the chain's first try, from the first guess
         assert r.path.guess == input_space.FIRST_GUESS
         assert r.iterations == 5 * len(seen)  # the walk's steps count too

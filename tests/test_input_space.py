@@ -402,10 +402,12 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
 
 
 def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypatch):
-    # A failed try from a library entry whose loss fell by BASIN_DROP is continued by LM from its last
-    # θ for CONTINUE_ITER steps, with the terminal term, before the chain (in the entry's basis; a
-    # success there ends the chain, and the path names the entry and the continuation's config). One
-    # whose loss fell less goes straight on to the chain, as does a continuation that fails.
+    # A try from a library entry runs in chunks of BASIN_CHECK steps; one that has not arrived but whose
+    # loss (over its chunks so far) fell by BASIN_DROP is continued at once by LM from its last θ for
+    # CONTINUE_ITER steps, with the terminal term, before the chain (in the entry's basis; a success
+    # there ends the chain, and the path names the entry and the continuation's config). One whose loss
+    # never fell so far runs its LIBRARY_ITER steps and goes on to the chain, as does a continuation
+    # that fails.
     task, theta = fig4
     cfg = input_space.InputSpaceConfig()
     entry = input_space.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), 2.0,
@@ -415,28 +417,34 @@ def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypat
     assert (more.max_iter, more.w_end, more.basis, more.adam_iter) == (_library.CONTINUE_ITER, input_space.RESTART_W_END,
                                                                       24, 0)
     assert input_space.continuation_config(cfg._replace(w_end=0.5)).w_end == 0.5  # a heavier one is kept
-    lib = (_library.LIBRARY_ITER, 24, 0.0)
-    cases = ((2.0, True, [lib, (_library.CONTINUE_ITER, 24, 0.1)]),  # found the basin: continued, solved
-             (0.5, True, [lib, (cfg.max_iter, cfg.basis, 0.0)]),  # did not: the chain's first try
-             (2.0, False, [lib, (_library.CONTINUE_ITER, 24, 0.1), (cfg.max_iter, cfg.basis, 0.0)]))  # failed
-    for factor, continuation_ok, want in cases:
+    chunks = _library.LIBRARY_ITER // _library.BASIN_CHECK
+    assert chunks * _library.BASIN_CHECK == _library.LIBRARY_ITER and chunks >= 2
+    lib, cont, chain = (_library.BASIN_CHECK, 24, 0.0), (_library.CONTINUE_ITER, 24, 0.1), (cfg.max_iter, cfg.basis, 0.0)
+    drop = _library.BASIN_DROP
+    cases = (([[1000.0, 1000.0 / (2 * drop)]], True, [lib, cont]),  # in the basin after one chunk: continued, solved
+             ([[1000.0, 1000.0 / (0.5 * drop)]] * chunks, True, [lib] * chunks + [chain]),  # never: the chain's first try
+             ([[1000.0, 1000.0 / (0.5 * drop)], [20.0, 1000.0 / (2 * drop)]], True, [lib, lib, cont]),  # in the second
+             ([[1000.0, 1000.0 / (2 * drop)]], False, [lib, cont, chain]))  # the continuation fails
+    for histories, continuation_ok, want in cases:
         seen, starts = [], []
 
         def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
             seen.append((c.max_iter, c.basis, c.w_end))
             starts.append(None if theta0 is None else np.array(theta0))
-            first, cont = len(seen) == 1, len(seen) == 2 and c.basis == 24
-            th = (theta0[0] + 1.0) if first else (np.asarray(theta) if theta0 is None else theta0[0])
-            hist = {"loss": np.array([1000.0, 1000.0 / (factor * _library.BASIN_DROP)] if first else [1.0])}
-            ok = not first and (continuation_ok or not cont)
+            chunk = c.basis == 24 and c.w_end == 0.0
+            th = np.asarray(theta) if theta0 is None else theta0[0] + (1.0 if chunk else 0.0)
+            hist = {"loss": np.array(histories[len(seen) - 1] if chunk else [1.0])}
+            ok = not chunk and (continuation_ok or c.basis != 24)
             return [input_space.InputSpaceResult(th, ok, 7, 0, hist, 2.0) for _ in ts]
 
         monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
         r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
                                    float(task.q_end[2]), 2.0, cfg=cfg, library=(entry,))
         assert seen == want and r.iterations == 7 * len(want)
-        if want[-1] == want[1] and want[1][1] == 24:  # solved by the continuation
-            np.testing.assert_array_equal(starts[1][0], entry.theta + 1.0)
+        for k in range(1, want.index(lib) + want.count(lib)):  # each chunk from the last one's θ
+            np.testing.assert_array_equal(starts[k][0], entry.theta + k)
+        if want[-1] == cont:  # solved by the continuation, from the last chunk's θ
+            np.testing.assert_array_equal(starts[-1][0], entry.theta + want.count(lib))
             assert r.path.config == more and r.path.guess.startswith("library:")
         else:
             assert starts[-1] is None and r.path.guess == input_space.FIRST_GUESS

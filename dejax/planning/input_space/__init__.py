@@ -10,6 +10,7 @@ tracked results).
 
 from ._homotopy import HOMOTOPY_DU, HOMOTOPY_MAX_STEPS, MIRROR, entry_ends, input_distance, pose_steps
 from ._library import (
+    BASIN_CHECK,
     BASIN_DROP,
     CONTINUE_ITER,
     DURATION_RATIO,
@@ -95,7 +96,7 @@ __all__ = [
     "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "samples", "segment",
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
     "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "MAX_SINE_DISTANCE_DEG", "SINE_RATIO", "Crossing", "Guess", "FIRST_GUESS",
-    "BASIN_DROP", "CONTINUE_ITER", "continuation_config", "in_basin", "library_config",
+    "BASIN_CHECK", "BASIN_DROP", "CONTINUE_ITER", "continuation_config", "in_basin", "library_config",
     "nearest", "read_library", "shipped", "warm_start", "write_library",
     "HOMOTOPY_DU", "HOMOTOPY_MAX_STEPS", "MIRROR", "entry_ends", "input_distance", "pose_steps",
 ]

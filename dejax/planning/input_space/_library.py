@@ -47,6 +47,10 @@ over its first) has found the solution's basin and is continued (``CONTINUE_ITER
 chain: through the unstable snap the valley is long and narrow, and how many steps LM needs along it
 depends on round-off (the loss's RK4 step, the summation order)."""
 
+BASIN_CHECK = 50
+"""A rest-to-rest try from a library guess is checked against ``BASIN_DROP`` every this many steps; one
+that has found the basin is continued (``continuation_config``) at once, not after all its steps."""
+
 CONTINUE_ITER = 300
 """Levenberg–Marquardt steps of the continuation of a try that found the basin (``BASIN_DROP``)."""
 

@@ -17,7 +17,7 @@ from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
 from ._homotopy import pose_steps
-from ._library import continuation_config, in_basin, library_config, warm_start
+from ._library import BASIN_CHECK, continuation_config, in_basin, library_config, warm_start
 from ._objective import end_error, end_tolerance
 from ._optimise import (
     PROGRAMS,
@@ -206,8 +206,9 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     near a solved crossing of the shipped library (``warm_start``) is first tried from it
     (``library_config``), and goes on to the chain only if that try fails (a sine: ends farther
     than ``SINE_PLAN_SHARE`` of its tolerance from the sine, as in the chain); a failed rest-to-rest
-    try whose loss fell by ``BASIN_DROP`` is first continued (``continuation_config``), and one that
-    still fails is walked from the entry's end poses to the task's (``pose_steps``) before the chain."""
+    try whose loss has fallen by ``BASIN_DROP`` (checked every ``BASIN_CHECK`` steps) is continued at
+    once (``continuation_config``), and one that still fails is walked from the entry's end poses to
+    the task's (``pose_steps``) before the chain."""
     cfgs = [room_for_ends(p, t, c) for t, c in zip(tasks, cfgs)]
     groups: dict = {}
     for i, (t, c) in enumerate(zip(tasks, cfgs)):
@@ -221,6 +222,30 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         out = optimise_batch(p, [tasks[i] for i in ks], c, theta0, quiet=quiet)
         for i, r in zip(ks, out):
             iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+        return out
+
+    def try_entry(ks: list[int], c: InputSpaceConfig, guesses: dict) -> dict:
+        """The tries of the tasks ks from their library guesses with c: ``{i: (result, config)}``. Rest to
+        rest, in chunks of ``BASIN_CHECK`` steps up to ``c.max_iter``: a task that has not arrived but
+        whose loss has fallen by ``BASIN_DROP`` over its chunks so far is continued along the basin's
+        valley (``continuation_config``) from its last iterate at once."""
+        theta0 = np.stack([guesses[i].theta for i in ks])
+        if int(tasks[ks[0]].kind) != REST_TO_REST:
+            return {i: (r, c) for i, r in zip(ks, run(ks, c, theta0))}
+        theta, losses = dict(zip(ks, theta0)), {i: [] for i in ks}
+        more, out, active, done = continuation_config(c), {}, list(ks), 0
+        while active and done < c.max_iter:
+            n = min(BASIN_CHECK, c.max_iter - done)
+            deeper = []
+            for i, r in zip(active, run(active, c._replace(max_iter=n), np.stack([theta[i] for i in active]))):
+                out[i], theta[i] = (r, c), np.asarray(r.theta)
+                losses[i].append(np.asarray(r.history["loss"], float))
+                if not r.success and in_basin(np.concatenate(losses[i])):
+                    deeper.append(i)
+            active = [i for i in active if not out[i][0].success and i not in deeper]
+            done += n
+            if deeper:
+                out.update({i: (r, more) for i, r in zip(deeper, run(deeper, more, np.stack([theta[i] for i in deeper])))})
         return out
 
     def walk(i: int, guess, cfg: InputSpaceConfig) -> tuple | None:
@@ -242,13 +267,7 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         guesses = {i: g for i in members if (g := warm_start(tasks[i], cfg, library)) is not None}
         for c in dict.fromkeys(g.config for g in guesses.values()):  # first, LM from the nearest entry
             ks = [i for i, g in guesses.items() if g.config == c]
-            out = {i: (r, c) for i, r in zip(ks, run(ks, c, np.stack([guesses[i].theta for i in ks])))}
-            deeper = [i for i, (r, _) in out.items() if not r.success and int(tasks[i].kind) == REST_TO_REST
-                      and in_basin(r.history["loss"])]
-            if deeper:  # continued along the basin's valley, from each try's last iterate
-                more = continuation_config(c)
-                out.update({i: (r, more) for i, r in zip(deeper, run(deeper, more,
-                                                                     np.stack([out[i][0].theta for i in deeper])))})
+            out = try_entry(ks, c, guesses)
             for i, (r, ci) in out.items():
                 if r.success or _sine_close_enough(tasks[i], r, ci):
                     chosen[i], labels[i] = (r, ci), guesses[i].label
