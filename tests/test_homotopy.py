@@ -138,7 +138,7 @@ def test_a_failed_library_try_walks_the_poses_before_the_chain(params, suite_tas
         th = np.full((2, c.basis), float(len(seen)))
         ok = 1 <= walk <= n and walk != failing_step
         hist = {"loss": np.array([1.0, 0.5])}  # a fall far short of BASIN_DROP
-        return [input_space.InputSpaceResult(th, ok, 5, 0, hist, 1.0)]
+        return [input_space.InputSpaceResult(th, ok, c.max_iter if walk <= 0 else 5, 0, hist, 1.0)]
 
     monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
     ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
@@ -154,10 +154,10 @@ def test_a_failed_library_try_walks_the_poses_before_the_chain(params, suite_tas
     if failing_step is None:
         np.testing.assert_allclose(walked[-1][3], np.asarray(task.q_end), rtol=0, atol=1e-15)  # the task
     if failing_step is None:
-        assert len(seen) == chunks + n and r.iterations == 5 * (chunks + n)
+        assert len(seen) == chunks + n and r.iterations == _library.LIBRARY_ITER + 5 * n
         assert r.path.guess.endswith(f"pose continuation in {n} steps")
         assert r.path.config == input_space.library_config(input_space.room_for_ends(params, task, cfg), entry)
     else:
         assert seen[chunks + failing_step][2] is None  # the chain's first try, from the first guess
         assert r.path.guess == input_space.FIRST_GUESS
-        assert r.iterations == 5 * len(seen)  # the walk's steps count too
+        assert r.iterations == _library.LIBRARY_ITER + 5 * (len(seen) - chunks)  # the walk's steps count too

@@ -401,13 +401,17 @@ def test_input_task_restarts_a_failed_move_with_the_terminal_term(params, fig4, 
     assert r.path.guess.startswith("library: alpha")
 
 
-def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypatch):
-    # A try from a library entry runs in chunks of BASIN_CHECK steps; one that has not arrived but whose
+@pytest.mark.parametrize("library_iter", [150, 120])
+def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypatch, library_iter):
+    # A try from a library entry runs in chunks of BASIN_CHECK steps (the last one shorter where
+    # LIBRARY_ITER is not a multiple), each from the last one's θ; one that has not arrived but whose
     # loss (over its chunks so far) fell by BASIN_DROP is continued at once by LM from its last θ for
     # CONTINUE_ITER steps, with the terminal term, before the chain (in the entry's basis; a success
-    # there ends the chain, and the path names the entry and the continuation's config). One whose loss
-    # never fell so far runs its LIBRARY_ITER steps and goes on to the chain, as does a continuation
-    # that fails.
+    # there ends the chain, and the path names the entry and the continuation's config). A chunk that
+    # arrives ends the try (its history is the whole try's); one whose LM stalled ends it too. One
+    # whose loss never fell so far runs its LIBRARY_ITER steps and goes on to the chain, as does a
+    # continuation that fails.
+    monkeypatch.setattr(_library, "LIBRARY_ITER", library_iter)
     task, theta = fig4
     cfg = input_space.InputSpaceConfig()
     entry = input_space.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), 2.0,
@@ -417,15 +421,20 @@ def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypat
     assert (more.max_iter, more.w_end, more.basis, more.adam_iter) == (_library.CONTINUE_ITER, input_space.RESTART_W_END,
                                                                       24, 0)
     assert input_space.continuation_config(cfg._replace(w_end=0.5)).w_end == 0.5  # a heavier one is kept
-    chunks = _library.LIBRARY_ITER // _library.BASIN_CHECK
-    assert chunks * _library.BASIN_CHECK == _library.LIBRARY_ITER and chunks >= 2
-    lib, cont, chain = (_library.BASIN_CHECK, 24, 0.0), (_library.CONTINUE_ITER, 24, 0.1), (cfg.max_iter, cfg.basis, 0.0)
+    check = _library.BASIN_CHECK
+    sizes = [check] * (library_iter // check) + ([library_iter % check] if library_iter % check else [])
+    lib = [(n, 24, 0.0) for n in sizes]
+    cont, chain = (_library.CONTINUE_ITER, 24, 0.1), (cfg.max_iter, cfg.basis, 0.0)
     drop = _library.BASIN_DROP
-    cases = (([[1000.0, 1000.0 / (2 * drop)]], True, [lib, cont]),  # in the basin after one chunk: continued, solved
-             ([[1000.0, 1000.0 / (0.5 * drop)]] * chunks, True, [lib] * chunks + [chain]),  # never: the chain's first try
-             ([[1000.0, 1000.0 / (0.5 * drop)], [20.0, 1000.0 / (2 * drop)]], True, [lib, lib, cont]),  # in the second
-             ([[1000.0, 1000.0 / (2 * drop)]], False, [lib, cont, chain]))  # the continuation fails
-    for histories, continuation_ok, want in cases:
+    slow = [1000.0, 1000.0 / (0.5 * drop)]
+    # (chunk histories, chunk that arrives, chunk that stalls, continuation arrives, the calls)
+    cases = (([[1000.0, 1000.0 / (2 * drop)]], None, None, True, lib[:1] + [cont]),  # in the basin after one chunk
+             ([slow] * len(sizes), None, None, True, lib + [chain]),  # never: the chain's first try
+             ([slow, [20.0, 1000.0 / (2 * drop)]], None, None, True, lib[:2] + [cont]),  # in the second
+             ([[1000.0, 1000.0 / (2 * drop)]], None, None, False, lib[:1] + [cont, chain]),  # the continuation fails
+             ([slow, [20.0, 15.0]], 2, None, True, lib[:2]),  # the second chunk arrives
+             ([slow], None, 1, True, lib[:1] + [chain]))  # the first chunk stalls
+    for histories, arrives, stalls, continuation_ok, want in cases:
         seen, starts = [], []
 
         def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
@@ -434,18 +443,25 @@ def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypat
             chunk = c.basis == 24 and c.w_end == 0.0
             th = np.asarray(theta) if theta0 is None else theta0[0] + (1.0 if chunk else 0.0)
             hist = {"loss": np.array(histories[len(seen) - 1] if chunk else [1.0])}
-            ok = not chunk and (continuation_ok or c.basis != 24)
-            return [input_space.InputSpaceResult(th, ok, 7, 0, hist, 2.0) for _ in ts]
+            ok = len(seen) == arrives if chunk else (continuation_ok or c.basis != 24)
+            steps = (3 if len(seen) in (arrives, stalls) else c.max_iter) if chunk else 7
+            return [input_space.InputSpaceResult(th, ok, steps, 0, hist, 2.0) for _ in ts]
 
         monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
         r = input_space.input_task(params, ws_q, None, np.ones(2, bool), "quintic", float(task.q_start[2]),
                                    float(task.q_end[2]), 2.0, cfg=cfg, library=(entry,))
-        assert seen == want and r.iterations == 7 * len(want)
-        for k in range(1, want.index(lib) + want.count(lib)):  # each chunk from the last one's θ
+        assert seen == want
+        chunks = sum(1 for s in want if s[1] == 24 and s[2] == 0.0)
+        steps = sum(sizes[:chunks]) - (47 if arrives or stalls else 0) + 7 * (len(want) - chunks)
+        assert r.iterations == steps
+        for k in range(1, chunks):  # each chunk from the last one's θ
             np.testing.assert_array_equal(starts[k][0], entry.theta + k)
         if want[-1] == cont:  # solved by the continuation, from the last chunk's θ
-            np.testing.assert_array_equal(starts[-1][0], entry.theta + want.count(lib))
+            np.testing.assert_array_equal(starts[-1][0], entry.theta + chunks)
             assert r.path.config == more and r.path.guess.startswith("library:")
+        elif arrives:  # solved by a chunk: the try's config, its whole history
+            assert r.path.config == input_space.library_config(cfg, entry) and r.path.guess.startswith("library:")
+            np.testing.assert_array_equal(r.history["loss"], np.concatenate(histories[:arrives]))
         else:
             assert starts[-1] is None and r.path.guess == input_space.FIRST_GUESS
 

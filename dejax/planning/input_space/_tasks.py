@@ -226,26 +226,33 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
 
     def try_entry(ks: list[int], c: InputSpaceConfig, guesses: dict) -> dict:
         """The tries of the tasks ks from their library guesses with c: ``{i: (result, config)}``. Rest to
-        rest, in chunks of ``BASIN_CHECK`` steps up to ``c.max_iter``: a task that has not arrived but
-        whose loss has fallen by ``BASIN_DROP`` over its chunks so far is continued along the basin's
-        valley (``continuation_config``) from its last iterate at once."""
+        rest (LM from the start), in chunks of ``BASIN_CHECK`` steps up to ``c.max_iter``: a task that
+        has not arrived but whose loss has fallen by ``BASIN_DROP`` over its chunks so far is continued
+        along the basin's valley (``continuation_config``) from its last iterate at once; one whose LM
+        stalled (stopped short of its chunk) is not run again. A try's result holds the history of all
+        its chunks; a continuation's, its own."""
         theta0 = np.stack([guesses[i].theta for i in ks])
-        if int(tasks[ks[0]].kind) != REST_TO_REST:
+        if int(tasks[ks[0]].kind) != REST_TO_REST or c.adam_iter > 0:
             return {i: (r, c) for i, r in zip(ks, run(ks, c, theta0))}
-        theta, losses = dict(zip(ks, theta0)), {i: [] for i in ks}
+        theta, hists = dict(zip(ks, theta0)), {i: [] for i in ks}
         more, out, active, done = continuation_config(c), {}, list(ks), 0
-        while active and done < c.max_iter:
-            n = min(BASIN_CHECK, c.max_iter - done)
-            deeper = []
+        while active:
+            n = min(BASIN_CHECK, max(c.max_iter - done, 0))
+            deeper, stalled = [], []
             for i, r in zip(active, run(active, c._replace(max_iter=n), np.stack([theta[i] for i in active]))):
-                out[i], theta[i] = (r, c), np.asarray(r.theta)
-                losses[i].append(np.asarray(r.history["loss"], float))
-                if not r.success and in_basin(np.concatenate(losses[i])):
+                hists[i].append(r.history)
+                whole = {k: np.concatenate([np.asarray(h[k], float) for h in hists[i]]) for k in r.history}
+                out[i], theta[i] = (r._replace(history=whole), c), np.asarray(r.theta)
+                if not r.success and in_basin(whole["loss"]):
                     deeper.append(i)
-            active = [i for i in active if not out[i][0].success and i not in deeper]
+                elif not r.success and r.iterations < n:
+                    stalled.append(i)
+            active = [i for i in active if not out[i][0].success and i not in deeper and i not in stalled]
             done += n
             if deeper:
                 out.update({i: (r, more) for i, r in zip(deeper, run(deeper, more, np.stack([theta[i] for i in deeper])))})
+            if done >= c.max_iter:
+                break
         return out
 
     def walk(i: int, guess, cfg: InputSpaceConfig) -> tuple | None:
