@@ -217,9 +217,10 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     labels = [FIRST_GUESS] * len(tasks)
     iterations, wall = np.zeros(len(tasks), int), np.zeros(len(tasks))
 
-    def run(ks: list[int], c: InputSpaceConfig, theta0) -> list[InputSpaceResult]:
-        """Optimise the tasks ks with c, adding to their totals of steps and time."""
-        out = optimise_batch(p, [tasks[i] for i in ks], c, theta0, quiet=quiet)
+    def run(ks: list[int], c: InputSpaceConfig, theta0, stand_ins: list[Task] | None = None) -> list[InputSpaceResult]:
+        """Optimise the tasks ks with c (or, on their behalf, ``stand_ins``: a pose continuation's
+        steps), adding to their totals of steps and time."""
+        out = optimise_batch(p, [tasks[i] for i in ks] if stand_ins is None else stand_ins, c, theta0, quiet=quiet)
         for i, r in zip(ks, out):
             iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
         return out
@@ -260,14 +261,15 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         last one's θ with the step's ``room_for_ends``: ``((result, config), label)`` of its last step
         (task i itself), or None when it is not needed, not possible, or a step fails."""
         steps, theta = pose_steps(p, tasks[i], guess), guess.theta
-        for k, step in enumerate(steps):
+        if not steps:
+            return None
+        for step in steps:
             c = library_config(room_for_ends(p, step, cfg), guess.entry)
-            r = optimise_batch(p, [step], c, theta[None], quiet=quiet)[0]
-            iterations[i], wall[i] = iterations[i] + r.iterations, wall[i] + r.wall_time_s
+            r = run([i], c, theta[None], [step])[0]
             if not r.success:
                 return None
             theta = np.asarray(r.theta)
-        return None if not steps else ((r, c), f"{guess.label}; pose continuation in {len(steps)} steps")
+        return (r, c), f"{guess.label}; pose continuation in {len(steps)} steps"
 
     for (_, cfg, _), members in groups.items():
         attempts = restarts(tasks[members[0]], cfg)
@@ -278,7 +280,7 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
             for i, (r, ci) in out.items():
                 if r.success or _sine_close_enough(tasks[i], r, ci):
                     chosen[i], labels[i] = (r, ci), guesses[i].label
-        for i in [i for i in guesses if chosen[i] is None and int(tasks[i].kind) == REST_TO_REST]:
+        for i in [i for i in guesses if chosen[i] is None]:  # pose_steps is empty for a sine
             walked = walk(i, guesses[i], cfg)
             if walked is not None:
                 chosen[i], labels[i] = walked
