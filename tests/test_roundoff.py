@@ -20,8 +20,13 @@ def _plan(params, ws, cfg):
     return input_space.input_task(params, ws["q"], ws["u"], ws["stable"], "quintic", a, b, T, 0.0, cfg)
 
 
-def _assert_solved(r):
+def _assert_meets_goal(r):
+    """Arrives at rest, u in U at 1e-4 s, and the PFL loop within 1e-4 of the plan."""
     assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
+
+
+def _assert_solved(r):
+    _assert_meets_goal(r)
     assert r.path.guess.startswith("library: alpha -24.27 -> +24.27 deg T=2 s"), r.path.guess  # not the cold chain
     assert r.iterations <= _library.LIBRARY_ITER + _library.CONTINUE_ITER
 
@@ -63,6 +68,6 @@ def test_the_suite_1s_crossing_is_walked_from_the_library_at_both_loss_steps(par
     cfg = input_space.default_config("quintic")._replace(dt=dt)
     r = input_space.input_task(params, paper_workspace["q"], paper_workspace["u"], paper_workspace["stable"],
                                "quintic", np.radians(-24.66), np.radians(14.18), 1.0, 0.0, cfg)
-    assert input_space.goal_met(r.path)[0] and bool(r.report.feasible) and r.tracking_max < 1e-4
+    _assert_meets_goal(r)
     assert r.path.guess.startswith("library: alpha -24.27 -> +24.27 deg T=1 s"), r.path.guess
     assert "pose continuation" in r.path.guess, r.path.guess
