@@ -18,6 +18,8 @@ from ._parametrization import (
     Task,
     alpha_reference,
     rollout,
+    rollout_sensitivity,
+    samples,
 )
 
 
@@ -95,6 +97,29 @@ def rollout_residuals(task: Task, theta: Array, cfg: InputSpaceConfig, r: Rollou
     aux = LossAux(jnp.sum(settle_r**2) + jnp.sum(track_r**2), jnp.sum(over_r**2), jnp.sum(mono_r**2), end, back,
                   jnp.degrees(jnp.max(jnp.abs(track))), ok)
     return res, aux
+
+
+def residuals_jacobian(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig,
+                       steps: int) -> tuple[Array, tuple[Array, LossAux]]:
+    """The Jacobian of ``residuals`` in θ, with the residuals: ``jax.jacfwd(residuals)``'s result to
+    round-off, at a fraction of its cost (the states' sensitivity from ``rollout_sensitivity``, then
+    one tangent per coefficient through the cheap residual terms and the inputs).
+
+    Returns:
+        ``(J, (r, aux))``: J f64[M, 2, K] (``r``'s M by θ's shape), and ``residuals``' result.
+    """
+    r0, S = rollout_sensitivity(p, task, theta, cfg, steps)
+    xs, t = jnp.concatenate([r0.q, r0.qd], axis=1), r0.t
+
+    def res(x, th):
+        r = samples(p, task, th, cfg, jnp.concatenate([x, t[:, None]], axis=1))
+        return rollout_residuals(task, th, cfg, r)[0]
+
+    basis = jnp.eye(theta.size).reshape(theta.size, *theta.shape)
+    dr = jax.vmap(lambda dx, dth: jax.jvp(res, (xs, theta), (dx, dth))[1])(
+        jnp.moveaxis(S.reshape(S.shape[0], 6, theta.size), 2, 0), basis)
+    out = rollout_residuals(task, theta, cfg, r0)
+    return jnp.moveaxis(dr, 0, 1).reshape(dr.shape[1], *theta.shape), out
 
 
 def loss(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, steps: int) -> tuple[Array, LossAux]:

@@ -16,7 +16,7 @@ from ..._optimise.exported import exported
 from ..._optimise.programs import Programs
 from ..._progress import Progress
 from ...model import Array, Params
-from ._objective import loss, residuals
+from ._objective import loss, residuals, residuals_jacobian
 from ._parametrization import (
     REST_TO_REST,
     TRACK_SINE,
@@ -47,6 +47,10 @@ The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and, past 4, 
 (``docs/benchmarks.md``)."""
 
 
+LM_ACCEL = True
+"""Levenberg–Marquardt with geodesic acceleration (``dejax._optimise.lm.acceleration``)."""
+
+
 def program_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
     """``cfg`` without the settings of the optimisation loop (step counts, restarts), which change no
     program: the key of the planner's programs."""
@@ -70,19 +74,18 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
         def res(theta, task, pp):
             return residuals(pp, task, theta, cfg, steps)
 
-        def with_res(theta, task, pp):
-            r, aux = res(theta, task, pp)
-            return r, (r, aux)
+        def jac(theta, task, pp):  # jax.jacfwd(residuals)'s (J, (r, aux)), through the state sensitivity
+            return residuals_jacobian(pp, task, theta, cfg, steps)
 
         def batched(f, n, name):  # vmapped over every argument but the parameters; kept between runs
             return exported(jax.vmap(f, in_axes=(0,) * n + (None,)), name=f"input_space.{name}",
                             static=(cfg, steps))
 
         return (opt, batched(step, 3, "step"), batched(res, 2, "residuals"),
-                batched(jax.jacfwd(with_res, has_aux=True), 2, "jacobian"))
+                batched(jac, 2, "jacobian"))
 
     cfg = program_config(cfg)
-    opt, vstep, vres, vjac = PROGRAMS.get((cfg, steps), build)  # new names: with_res must keep calling the unbatched res
+    opt, vstep, vres, vjac = PROGRAMS.get((cfg, steps), build)
     return (opt, lambda theta, state, tasks: vstep(theta, state, tasks, p),
             lambda theta, tasks: vres(theta, tasks, p), lambda theta, tasks: vjac(theta, tasks, p))
 
@@ -219,7 +222,8 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: InputSpaceConfig = InputSp
         theta, lm_ok, lm_stop = _lm.run(theta, ~success, _lanes.over(jac_fn, batch, b, LM_LANES), evaluate,
                                         adam_iter, cfg.max_iter,
                                         lambda ks, it, acc, val, aux, th: record(ks, val, aux, th),
-                                        lambda it, succ: progress(success | succ, " (LM)"))
+                                        lambda it, succ: progress(success | succ, " (LM)"),
+                                        (lambda ks, th: residuals_of(ks, th)[0]) if LM_ACCEL else None)
         iters = np.where(success, iters, lm_stop)
         success = success | lm_ok
     # A sine that did not get within track_stop of its tolerance returns the iterate closest to the

@@ -315,3 +315,60 @@ def samples(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, xs: Arra
     planned u(t) [N] f64[N, 2]."""
     u = jax.vmap(lambda tk: inputs(p, task, theta, cfg, tk))(xs[:, 6])
     return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)
+
+
+
+
+def _stage_step(p: Params, x: Array, us: Array, dt: Array) -> Array:
+    """One RK4 step of eq. (1) from ``x = [q, q̇]`` (f64[6]) with its stage inputs given: ``us`` f64[3, 2]
+    holds u at the step's start, middle (stages 2 and 3) and end, where ``segment``'s step evaluates it."""
+    f = simulate.plant_rhs
+    k1 = f(p, x, us[0])
+    k2 = f(p, x + 0.5 * dt * k1, us[1])
+    k3 = f(p, x + 0.5 * dt * k2, us[1])
+    k4 = f(p, x + dt * k3, us[2])
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+SENSITIVITY_UNROLL = 1
+
+
+def rollout_sensitivity(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig,
+                        steps: int) -> tuple[simulate.Rollout, Array]:
+    """``rollout`` and the sensitivity of its states to θ, by the chain rule through each step.
+
+    The state sensitivity ``S_k = ∂[q, q̇]_k / ∂θ`` obeys ``S_{k+1} = Ψ_x S_k + Ψ_u ∂u_k/∂θ``, where
+    ``Ψ(x, u_k)`` is the RK4 step (``_stage_step``) and ``u_k`` its three stage inputs: the step's
+    Jacobian (12 tangents through the model) is formed once per step and multiplied into the 2K
+    columns of S, instead of pushing 2K tangents through the model as forward mode does. The result
+    is forward mode's Jacobian of the same discrete rollout, to round-off; the samples' times and
+    states are ``rollout``'s (the same stage times and arithmetic as ``segment``).
+
+    Returns:
+        ``(rollout, S)``: the ``simulate.Rollout`` on ``steps + 1`` samples, and S f64[steps + 1, 6, 2, K].
+    """
+    dt = task.duration / steps
+    n_theta = theta.size
+
+    def u_at(th, t):
+        return inputs(p, task, th, cfg, t)
+
+    def psi(z):
+        y = _stage_step(p, z[:6], z[6:].reshape(3, 2), dt)
+        return y, y
+
+    def step(carry, _):
+        x, t, S = carry
+        ts = jnp.stack([t, t + 0.5 * dt, t + dt])  # the stage times of segment's rk4_step
+        us = jax.vmap(lambda tk: u_at(theta, tk))(ts)
+        dU = jax.vmap(lambda tk: jax.jacfwd(u_at)(theta, tk))(ts).reshape(6, n_theta)
+        Jz, x_next = jax.jacfwd(psi, has_aux=True)(jnp.concatenate([x, us.ravel()]))
+        t_next = t + dt / 6.0 * (1.0 + 2.0 * 1.0 + 2.0 * 1.0 + 1.0)  # its time row
+        return (x_next, t_next, Jz[:, :6] @ S + Jz[:, 6:] @ dU), (jnp.concatenate([x, t[None]]), S)
+
+    x0 = jnp.concatenate([task.q_start, task.qd_start])
+    (xN, tN, SN), (xs, Ss) = jax.lax.scan(step, (x0, jnp.zeros(()), jnp.zeros((6, n_theta))), None, length=steps,
+                                          unroll=SENSITIVITY_UNROLL)
+    xs = jnp.concatenate([xs, jnp.concatenate([xN, tN[None]])[None]])
+    Ss = jnp.concatenate([Ss, SN[None]]).reshape(steps + 1, 6, *theta.shape)
+    return samples(p, task, theta, cfg, xs), Ss
