@@ -218,6 +218,25 @@ def test_loss_gradient_matches_central_differences(params, fig4):
         assert abs(float(jnp.vdot(g, d)) - float(fd)) <= 1e-5 * abs(float(fd))
 
 
+def test_residuals_jacobian_is_forward_modes_jacobian(params, fig4):
+    # The Levenberg–Marquardt Jacobian through the state sensitivity (chain rule through each RK4
+    # step) against jax.jacfwd of the residuals, on the perturbed Fig. 4 task and on a sine
+    # (800 steps of 2.5 ms): J and the residuals to 1e-10 of their largest entries (the round-off of
+    # two differently fused programs, grown through the unstable snap).
+    task, theta = fig4
+    cfg = input_space.InputSpaceConfig()
+    sine = input_space.make_sine_task(params, task.q_start, jnp.array([0.0, 0.0, 0.3]), 0.1, 0.5, 2.0)
+    th = theta.at[0].add(0.05)
+    for t in (task, sine):
+        jac, (r, aux) = jax.jit(lambda th: input_space.residuals_jacobian(params, t, th, cfg, 800))(th)
+        ref = jax.jit(jax.jacfwd(lambda th: input_space.residuals(params, t, th, cfg, 800)[0]))(th)
+        r_ref, aux_ref = input_space.residuals(params, t, th, cfg, 800)
+        assert jac.shape == ref.shape == (r.size, *theta.shape)
+        assert float(jnp.abs(jac - ref).max()) <= 1e-10 * float(jnp.abs(ref).max())
+        assert float(jnp.abs(r - r_ref).max()) <= 1e-10 * float(jnp.abs(r_ref).max())
+        assert float(aux.track_deg) == pytest.approx(float(aux_ref.track_deg), rel=1e-12, nan_ok=True)
+
+
 def test_levenberg_marquardt_recovers_a_perturbed_solution(params, fig4):
     # From the stored θ with DEA 1's coefficients shifted by +0.2 (the plan then misses q_end by
     # 6.8e-4 rad, loss 950), the Levenberg–Marquardt phase alone (no Adam steps) gets back to a

@@ -37,6 +37,7 @@ from ._objective import (
     end_tolerance,
     loss,
     residuals,
+    residuals_jacobian,
     rollout_residuals,
 )
 from ._optimise import (
@@ -70,6 +71,7 @@ from ._parametrization import (
     make_sine_task,
     make_task,
     rollout,
+    rollout_sensitivity,
     samples,
     segment,
     sine_task,
@@ -89,11 +91,11 @@ from ._tasks import (
 )
 
 __all__ = [
-    "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "rollout_residuals", "LANES", "LM_LANES",
+    "LossAux", "backwards_deg", "end_error", "end_tolerance", "loss", "residuals", "residuals_jacobian", "rollout_residuals", "LANES", "LM_LANES",
     "RESTART_W_END", "SINE_PLAN_SHARE", "SINE_RESTART_U_FRAC", "Attempt", "InputSpaceResult", "optimise", "optimise_batch", "refit", "restarts", "stack",
     "PULL_PEAK", "REST_TO_REST", "ROBUST_U_FRAC", "SINE_TRACK_STOP",
     "SINE_BUMP_SPACING_S", "TRACK_SCALE", "TRACK_SINE", "InputSpaceConfig", "Task",
-    "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "samples", "segment",
+    "alpha_reference", "default_config", "initial_theta", "inputs", "make_sine_task", "make_task", "rollout", "rollout_sensitivity", "samples", "segment",
     "sine_task", "END_ROOM", "InputPath", "arrived", "goal_met", "input_batch", "input_task", "plan", "plan_record", "room_for_ends",
     "task_of", "DURATION_RATIO", "LIBRARY_FILE", "LIBRARY_ITER", "MAX_DISTANCE_DEG", "MAX_SINE_DISTANCE_DEG", "SINE_RATIO", "Crossing", "Guess", "FIRST_GUESS",
     "BASIN_CHECK", "BASIN_DROP", "CONTINUE_ITER", "continuation_config", "in_basin", "library_config",

@@ -47,10 +47,6 @@ The forward-mode Jacobian (2K = 32 tangents) gains less from lanes and, past 4, 
 (``docs/benchmarks.md``)."""
 
 
-LM_ACCEL = True
-"""Levenberg–Marquardt with geodesic acceleration (``dejax._optimise.lm.acceleration``)."""
-
-
 def program_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
     """``cfg`` without the settings of the optimisation loop (step counts, restarts), which change no
     program: the key of the planner's programs."""
@@ -222,8 +218,7 @@ def optimise_batch(p: Params, tasks: list[Task], cfg: InputSpaceConfig = InputSp
         theta, lm_ok, lm_stop = _lm.run(theta, ~success, _lanes.over(jac_fn, batch, b, LM_LANES), evaluate,
                                         adam_iter, cfg.max_iter,
                                         lambda ks, it, acc, val, aux, th: record(ks, val, aux, th),
-                                        lambda it, succ: progress(success | succ, " (LM)"),
-                                        (lambda ks, th: residuals_of(ks, th)[0]) if LM_ACCEL else None)
+                                        lambda it, succ: progress(success | succ, " (LM)"))
         iters = np.where(success, iters, lm_stop)
         success = success | lm_ok
     # A sine that did not get within track_stop of its tolerance returns the iterate closest to the

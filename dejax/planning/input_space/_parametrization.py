@@ -317,8 +317,6 @@ def samples(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, xs: Arra
     return simulate.Rollout(xs[:, 6], xs[:, :3], xs[:, 3:6], u)
 
 
-
-
 def _stage_step(p: Params, x: Array, us: Array, dt: Array) -> Array:
     """One RK4 step of eq. (1) from ``x = [q, q̇]`` (f64[6]) with its stage inputs given: ``us`` f64[3, 2]
     holds u at the step's start, middle (stages 2 and 3) and end, where ``segment``'s step evaluates it."""
@@ -331,6 +329,7 @@ def _stage_step(p: Params, x: Array, us: Array, dt: Array) -> Array:
 
 
 SENSITIVITY_UNROLL = 1
+"""``rollout_sensitivity``'s scan unroll (larger unrolls compile slower and run no faster on a CPU)."""
 
 
 def rollout_sensitivity(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig,
