@@ -90,7 +90,7 @@ def test_warm_start_from_a_sine_entry_takes_its_cap_only_where_the_restarts_woul
     np.testing.assert_array_equal(g.theta, e.theta[::-1])
     assert g.label == "library: sine -24.00 deg 0.5 Hz about +0.00 deg T=2 s (mirrored), 0.00 deg away"
     assert g.config == cfg._replace(basis=37, u_frac=0.98, adam_iter=0, max_iter=_library.LIBRARY_ITER,
-                                    restarts=False)
+                                    restarts=False, dt=_library.library_step(cfg.dt))
     assert g.config.u_frac == input_space.SINE_RESTART_U_FRAC
     # Without restarts the task's own cap holds; an entry above the restarts' cap never lifts it.
     assert _library.warm_start(_sine_task(24.0, 0.5, 0.0, 2.0), cfg._replace(restarts=False), (e,)).config.u_frac == 0.85
@@ -111,10 +111,19 @@ def test_warm_start_swaps_the_dea_rows_of_a_mirrored_entry_and_keeps_its_basis()
     assert g.label == "library: alpha -24.27 -> +24.27 deg T=2 s, 0.00 deg away"
     # The try keeps the task's settings but the entry's basis and terminal weight, LM only.
     assert g.config == cfg._replace(basis=32, w_end=0.1, adam_iter=0, max_iter=_library.LIBRARY_ITER,
-                                    restarts=False)
+                                    restarts=False, dt=_library.library_step(cfg.dt))
     g = _library.warm_start(_task(24.0, -24.27, 2.0), cfg, (e,))
     np.testing.assert_array_equal(g.theta, e.theta[::-1])
     assert g.mirrored and g.label == "library: alpha +24.27 -> -24.27 deg T=2 s (mirrored), 0.27 deg away"
+
+
+def test_library_step_doubles_the_loss_step_up_to_its_largest():
+    # The try from an entry integrates at twice the task's loss step, at most LIBRARY_STEP_MAX, never finer
+    # than the task's own: 5e-4 -> 1e-3, 2.5e-4 -> 5e-4, 1e-3 -> 1e-3, 2e-3 -> 2e-3 (a user's coarser step).
+    assert _library.LIBRARY_STEP_FACTOR == 2.0 and _library.LIBRARY_STEP_MAX == 1e-3
+    for dt, want in ((5e-4, 1e-3), (2.5e-4, 5e-4), (1e-3, 1e-3), (2e-3, 2e-3), (8e-4, 1e-3)):
+        assert _library.library_step(dt) == want, dt
+    assert input_space.default_config("quintic").dt == 5e-4  # the cold chain's own step
 
 
 def test_library_file_round_trip_and_a_bad_file(tmp_path):

@@ -33,7 +33,9 @@ def _assert_solved(r):
 
 @pytest.mark.slow
 def test_a_crossing_next_to_an_entry_is_solved_with_the_loss_step_halved(params, paper_workspace):
-    # The plan is judged at the closed loop's 1e-4 s step as always; only the loss's RK4 step changes.
+    # The plan is judged at the closed loop's 1e-4 s step as always; only the loss's RK4 step changes:
+    # the task's 2.5e-4 s instead of 5e-4 s, so the try from the entry integrates at 5e-4 s instead of
+    # 1e-3 s (input_space.library_step).
     cfg = input_space.default_config("quintic")._replace(dt=2.5e-4)
     _assert_solved(_plan(params, paper_workspace, cfg))
 
@@ -64,7 +66,8 @@ def test_the_suite_1s_crossing_is_walked_from_the_library_at_both_loss_steps(par
     # The suite's -24.66 -> 14.18 deg in 1 s ends at poses held by inputs 0.4-0.6 u_max away from those of
     # the nearest entry (-24.27 -> 24.27 deg, 1 s): the try from the entry fails, and the pose
     # continuation (input_space.pose_steps) reaches it; before, it failed from the library and from the
-    # cold chain alike at 5e-4 s (docs/benchmarks.md, "Round-off").
+    # cold chain alike at 5e-4 s (docs/benchmarks.md, "Round-off"). The walk's steps integrate at
+    # input_space.library_step(dt): 1e-3 s and 5e-4 s.
     cfg = input_space.default_config("quintic")._replace(dt=dt)
     r = input_space.input_task(params, paper_workspace["q"], paper_workspace["u"], paper_workspace["stable"],
                                "quintic", np.radians(-24.66), np.radians(14.18), 1.0, 0.0, cfg)

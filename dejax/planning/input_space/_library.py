@@ -54,6 +54,19 @@ that has found the basin is continued (``continuation_config``) at once, not aft
 CONTINUE_ITER = 300
 """Levenberg–Marquardt steps of the continuation of a try that found the basin (``BASIN_DROP``)."""
 
+LIBRARY_STEP_FACTOR = 2.0
+"""A try from a library entry (its continuation and pose continuation included) integrates the loss
+at this multiple of the task's loss step ``cfg.dt``, but not above ``LIBRARY_STEP_MAX``
+(``library_step``): from a guess in the basin, Levenberg–Marquardt needs no finer rollout than the
+one whose final state matches the fine-step plan's to 1e-10, and each step costs half as much. The
+plan is checked at the fine step as always. The cold chain keeps ``cfg.dt``: from the first guess
+its path is more sensitive to the step (``docs/benchmarks.md``)."""
+
+LIBRARY_STEP_MAX = 1e-3
+"""The coarsest loss step [s] of a try from a library entry: the model's fastest linear mode
+(|λ| ≤ 890 1/s at 400 of the workspace's equilibria) keeps ``|λ| dt`` below 0.9, well inside RK4's
+stability region."""
+
 
 def continuation_config(cfg: InputSpaceConfig) -> InputSpaceConfig:
     """The settings of the continuation of a try from a library guess (``BASIN_DROP``): the try's own,
@@ -221,9 +234,9 @@ class Guess(NamedTuple):
 
 def library_config(cfg: InputSpaceConfig, entry: Crossing) -> InputSpaceConfig:
     """The settings of the try from a library entry: ``cfg`` (the task's own: its cap, tolerances) with
-    the entry's basis and terminal weight, so that its θ is used as it was solved, and
-    Levenberg–Marquardt from the start for ``LIBRARY_ITER`` steps (the guess is already in the basin
-    Adam would look for), no restarts. A sine entry is tried at its own cap (θ is relative to the
+    the entry's basis and terminal weight, so that its θ is used as it was solved, the loss step
+    ``library_step(cfg.dt)``, and Levenberg–Marquardt from the start for ``LIBRARY_ITER`` steps (the
+    guess is already in the basin Adam would look for), no restarts. A sine entry is tried at its own cap (θ is relative to the
     cap, so another cap is another input profile) where that is at most ``cfg``'s, or above it up to
     ``SINE_RESTART_U_FRAC`` if ``cfg.restarts`` (the cap the restart chain would go to:
     ``restarts``); else at ``cfg``'s."""
@@ -231,7 +244,13 @@ def library_config(cfg: InputSpaceConfig, entry: Crossing) -> InputSpaceConfig:
     if entry.sine is not None and (own <= cap or (cfg.restarts and own <= SINE_RESTART_U_FRAC)):
         cap = own
     return cfg._replace(basis=entry.config.basis, w_end=entry.config.w_end, u_frac=cap, adam_iter=0,
-                        max_iter=LIBRARY_ITER, restarts=False)
+                        max_iter=LIBRARY_ITER, restarts=False, dt=library_step(cfg.dt))
+
+
+def library_step(dt: float) -> float:
+    """The loss step [s] of a try from a library entry for a task whose loss step is ``dt`` [s]:
+    ``LIBRARY_STEP_FACTOR · dt``, at most ``LIBRARY_STEP_MAX`` (and never below ``dt``)."""
+    return max(dt, min(LIBRARY_STEP_FACTOR * dt, LIBRARY_STEP_MAX))
 
 
 def warm_start(task: Task, cfg: InputSpaceConfig, entries: tuple[Crossing, ...] | None = None) -> Guess | None:
