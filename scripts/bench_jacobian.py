@@ -17,7 +17,6 @@ import contextlib
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import dejax
 from dejax import workspace
