@@ -485,6 +485,33 @@ def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypat
             assert starts[-1] is None and r.path.guess == input_space.FIRST_GUESS
 
 
+def test_library_tries_are_batched_by_their_own_step_count(params, fig4, monkeypatch):
+    # Tasks of 1.0004 s and 1.0006 s share one step count at their own 5e-4 s loss step (2001) but
+    # not at their library tries' 1e-3 s (1000 and 1001, input_space.library_step): the tries run as
+    # two calls of one step count each, as optimise_batch requires. Stand-ins for the optimiser (every
+    # try arrives at once) and for the final check.
+    task, theta = fig4
+    cfg = input_space.InputSpaceConfig()
+    entry = input_space.Crossing(np.asarray(task.q_start), np.asarray(task.q_end), 1.0, cfg, np.asarray(theta))
+    ws_q = np.stack([np.asarray(task.q_start), np.asarray(task.q_end)])
+    calls = []
+
+    def fake_optimise_batch(p, ts, c, theta0=None, quiet=True):
+        counts = {int(round(float(t.duration) / c.dt)) for t in ts}
+        assert len(counts) == 1, counts
+        calls.append((len(ts), counts.pop(), c.dt))
+        return [input_space.InputSpaceResult(np.asarray(th), True, 1, 0, {"loss": np.array([1.0])}, 0.1)
+                for th in theta0]
+
+    monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
+    monkeypatch.setattr(input_space._tasks, "_input_result", lambda p, t, res, c, *rest: (float(t.duration), c.dt))
+    a, b = float(task.q_start[2]), float(task.q_end[2])
+    out = input_space.input_batch(params, ws_q, None, np.ones(2, bool), [("quintic", a, b, T, 0.0) for T in (1.0004, 1.0006)],
+                                  [cfg, cfg], library=(entry,))
+    assert sorted(calls) == [(1, 1000, 1e-3), (1, 1001, 1e-3)]
+    assert out == [(1.0004, 1e-3), (1.0006, 1e-3)]
+
+
 def test_refit_keeps_the_bump_sum(params):
     # input_space.refit: into the same basis it is the identity (1e-12); into twice the bumps, the sum
     # Σ θ_k φ_k of a smooth θ changes by less than 2 % of its range at 1000 times.

@@ -64,7 +64,7 @@ def run(theta: np.ndarray, todo: np.ndarray, jacobian: Callable, evaluate: Calla
         theta: start points, f64[B, ...].
         todo: the tasks to run, bool[B].
         jacobian: ``(ks, θ[ks]) ↦ (∂r/∂θ f64[n, M, ...], (r f64[n, M], aux))`` for the tasks ks
-            (``jax.jacfwd`` of ``θ ↦ (r, (r, aux))``, vmapped).
+            (``jax.jacfwd`` of ``θ ↦ (r, (r, aux))``, vmapped, or any Jacobian equal to it).
         evaluate: ``(ks, trial θ[ks]) ↦ (|r|² f64[n], aux)``, with ``aux.success`` bool[n].
         it0, max_iter: the trial steps are numbered ``it0 + 1 … max_iter``.
         record: ``record(ks, it, accepted bool[n], loss f64[n], aux, trial θ[ks])``, called on every trial.

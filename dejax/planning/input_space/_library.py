@@ -58,7 +58,8 @@ LIBRARY_STEP_FACTOR = 2.0
 """A try from a library entry (its continuation and pose continuation included) integrates the loss
 at this multiple of the task's loss step ``cfg.dt``, but not above ``LIBRARY_STEP_MAX``
 (``library_step``): from a guess in the basin, Levenberg–Marquardt needs no finer rollout than the
-one whose final state matches the fine-step plan's to 1e-10, and each step costs half as much. The
+one whose final state matches the fine-step plan's (Fig. 4 at 1e-3 s: q to 1e-10, q̇ to 3e-9), and
+each step costs half as much. The
 plan is checked at the fine step as always. The cold chain keeps ``cfg.dt``: from the first guess
 its path is more sensitive to the step (``docs/benchmarks.md``)."""
 

@@ -274,8 +274,11 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
     for (_, cfg, _), members in groups.items():
         attempts = restarts(tasks[members[0]], cfg)
         guesses = {i: g for i in members if (g := warm_start(tasks[i], cfg, library)) is not None}
-        for c in dict.fromkeys(g.config for g in guesses.values()):  # first, LM from the nearest entry
-            ks = [i for i, g in guesses.items() if g.config == c]
+        def try_key(i):  # the tries run together: one config and one step count at the try's own loss step
+            return guesses[i].config, _steps(float(tasks[i].duration), guesses[i].config.dt)
+
+        for key in dict.fromkeys(try_key(i) for i in guesses):  # first, LM from the nearest entry
+            c, ks = key[0], [i for i in guesses if try_key(i) == key]
             out = try_entry(ks, c, guesses)
             for i, (r, ci) in out.items():
                 if r.success or _sine_close_enough(tasks[i], r, ci):
