@@ -350,8 +350,11 @@ def rollout_sensitivity(p: Params, task: Task, theta: Array, cfg: InputSpaceConf
     dt = task.duration / steps
     n_theta = theta.size
 
-    def u_at(th, t):
-        return inputs(p, task, th, cfg, t)
+    def u_and_jac(t):  # (∂u/∂θ f64[2, 2, K], u f64[2]) at the time t, u evaluated once
+        def u(th):
+            v = inputs(p, task, th, cfg, t)
+            return v, v
+        return jax.jacfwd(u, has_aux=True)(theta)
 
     def psi(z):
         y = _stage_step(p, z[:6], z[6:].reshape(3, 2), dt)
@@ -360,10 +363,10 @@ def rollout_sensitivity(p: Params, task: Task, theta: Array, cfg: InputSpaceConf
     def step(carry, _):
         x, t, S = carry
         ts = jnp.stack([t, t + 0.5 * dt, t + dt])  # the stage times of segment's rk4_step
-        us = jax.vmap(lambda tk: u_at(theta, tk))(ts)
-        dU = jax.vmap(lambda tk: jax.jacfwd(u_at)(theta, tk))(ts).reshape(6, n_theta)
+        dU, us = jax.vmap(u_and_jac)(ts)
+        dU = dU.reshape(6, n_theta)
         Jz, x_next = jax.jacfwd(psi, has_aux=True)(jnp.concatenate([x, us.ravel()]))
-        t_next = t + dt / 6.0 * (1.0 + 2.0 * 1.0 + 2.0 * 1.0 + 1.0)  # its time row
+        t_next = simulate.rk4_step(jnp.ones_like, t, dt)  # segment's time row (ṫ = 1)
         return (x_next, t_next, Jz[:, :6] @ S + Jz[:, 6:] @ dU), (jnp.concatenate([x, t[None]]), S)
 
     x0 = jnp.concatenate([task.q_start, task.qd_start])
