@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dejax import planning
+from dejax import planning, simulate
 from dejax.planning import refinement
 
 pytestmark = pytest.mark.slow
@@ -149,14 +149,40 @@ def test_batch_equals_per_task(params, specs, singles, lanes, monkeypatch):
         assert np.abs(one.theta[0] - batch.theta[k]).max() <= 1e-9 * max(1.0, np.abs(one.theta[0]).max())
 
 
-def test_refine_task_from_zero_is_feasible_at_once(params, paper_workspace):
-    # The API behind 'dejax plan --method gradient': a within-side sinusoid is
-    # feasible without any correction, so it stops at iteration 0.
+def test_refine_task_from_zero_is_feasible_at_once(params, paper_workspace, monkeypatch):
+    # The API behind 'dejax plan --method gradient': a within-side sinusoid is feasible without any
+    # correction. Its uncorrected plan is checked at the full step and returned as it is, with no
+    # refinement program built; its one history entry is the loss at the full step (the refinement's
+    # own loss function evaluated there: both are round-off, ~1e-27, since the plan is inside U and
+    # tracked to ~1e-13), and its closed loop is tracking's own (to 1e-12 of |q|).
     ws = paper_workspace
+    monkeypatch.setattr(refinement, "_compiled", lambda *a: pytest.fail("a refinement program was built"))
     r = refinement.refine_task(params, ws["q"], ws["u"], ws["stable"], "sine", np.radians(3.0), 1.0, 0.5,
-                           np.radians(-18.0), CFG)
+                               np.radians(-18.0), CFG)
     assert r.iterations == 0 and bool(r.report.feasible) and r.tracking_max < 1e-5
     assert len(r.history["loss"]) == 1 and np.isfinite(r.history["loss"]).all()
+    spec = planning.band_task(params, ws["q"], ws["u"], ws["stable"], "sine", np.radians(3.0), 1.0, 0.5,
+                              np.radians(-18.0))
+    val, aux = refinement.loss(params, spec, jnp.zeros(CFG.basis), CFG, int(round(0.5 / simulate.DEFAULT_DT)))
+    assert abs(r.history["loss"][0] - float(val)) < 1e-20 and float(val) < 1e-20
+    assert r.history["violation"][0] == float(aux.plan_violation) == 0.0
+    cl, emax, _, u_ok = planning.track(params, r.plan, 1e-4)
+    scale = np.abs(np.asarray(cl.q)).max()
+    assert np.abs(np.asarray(r.closed_loop.q) - np.asarray(cl.q)).max() < 1e-12 * scale
+    assert np.isclose(r.tracking_max, emax, rtol=1e-9, atol=1e-15) and r.closed_loop_u_ok == u_ok
+
+
+def test_refine_task_refines_a_first_guess_that_fails_at_the_full_step(params, paper_workspace):
+    # A one-side quintic whose uncorrected plan leaves U (-20 -> -10 degrees in 0.2 s: u reaches
+    # 0.69 N) is refined after that check and succeeds.
+    ws = paper_workspace
+    args = (ws["q"], ws["u"], ws["stable"], "quintic", np.radians(-20.0), np.radians(-10.0), 0.2)
+    spec = planning.band_task(params, *args)
+    _, rep0, _, _, _, _ = refinement.verify(params, spec, np.zeros(CFG.basis))
+    r = refinement.refine_task(params, *args, cfg=CFG)
+    assert not bool(rep0.feasible)
+    assert r.iterations > 0 and bool(r.report.feasible) and r.tracking_max < 1e-5 and r.closed_loop_u_ok
+    assert len(r.history["loss"]) == r.iterations + 1
 
 
 def test_crosses_straight_pose():

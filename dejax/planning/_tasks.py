@@ -242,9 +242,15 @@ def track(p: Params, pl: Plan, dt: float):
     """PFL closed loop (saturation on) from the plan's start; returns (rollout, max err, RMS err, u in U)."""
     q, qd = np.asarray(pl.q), np.asarray(pl.qd)  # host copies: no eager device operation per index
     cl = _closed_loop(p, control.Gains(), q[0], qd[0], pl.ref, dt)
-    err = np.abs(np.asarray(cl.q) - q)
+    return (cl, *tracking_errors(pl, cl, p.u_max))
+
+
+def tracking_errors(pl: Plan, cl, u_max: float) -> tuple[float, float, bool]:
+    """``(max, RMS of |q − q_planned|, u in [0, u_max] at every step)`` of a closed-loop rollout ``cl``
+    (``simulate.Rollout``) of the plan ``pl``, on the host; a non-finite rollout gives ``(inf, inf, False)``."""
+    err = np.abs(np.asarray(cl.q) - np.asarray(pl.q))
     finite = bool(np.isfinite(err).all())
     u = np.asarray(cl.u)
-    return (cl, float(err.max()) if finite else float("inf"),
+    return (float(err.max()) if finite else float("inf"),
             float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
-            bool(finite and (u >= 0).all() and (u <= p.u_max).all()))
+            bool(finite and (u >= 0).all() and (u <= u_max).all()))

@@ -46,7 +46,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .. import control, simulate
 from .._optimise import lanes as _lanes
@@ -57,8 +56,8 @@ from .._progress import Progress
 from ..model import Array, Params
 from ._chebyshev import chebyshev_eval
 from ._common import TimeFn, each_task
-from ._tasks import TaskResult, TaskSpec, band_task, plan_spec, track
-from ._zero_dynamics import Feasibility, Plan, feasibility
+from ._tasks import TaskResult, TaskSpec, band_task, plan_spec, tracking_errors
+from ._zero_dynamics import feasibility
 
 CORRECTION_SCALE = 1e-3
 """Scale h of the qy correction [m]."""
@@ -166,6 +165,13 @@ def residuals(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig,
     times ``w_plan`` and ``w_cl``), the scaled closed-loop errors (their mean, times
     ``w_track``), the quintic's final-state error (times ``w_end``) and ``√w_reg θ``.
     """
+    r, aux, _, _, _ = _evaluate(p, spec, theta, cfg, steps)
+    return r, aux
+
+
+def _evaluate(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, steps: int):
+    """``residuals``' ``(r, aux)``, with the plan, its ``Feasibility`` report and its closed-loop rollout
+    (``simulate.Rollout``), at ``steps`` steps of ``T / steps``."""
     pl = plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
     dt = spec.duration / steps
     gains = control.Gains()
@@ -182,7 +188,7 @@ def residuals(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig,
     rep = feasibility(p, pl)
     track_max = jnp.max(jnp.abs(cl.q - pl.q))
     ok = rep.feasible & (track_max < cfg.track_tol) & jnp.all(jnp.isfinite(r))
-    return r, LossAux(jnp.sum(r_plan**2), jnp.sum(r_cl**2), track_max, jnp.sum(end**2), ok)
+    return r, LossAux(jnp.sum(r_plan**2), jnp.sum(r_cl**2), track_max, jnp.sum(end**2), ok), pl, rep, cl
 
 
 def loss(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, steps: int) -> tuple[Array, LossAux]:
@@ -222,6 +228,8 @@ def _steps(duration_s: float, dt: float) -> int:
 
 
 def _make_step(p: Params, cfg: RefineConfig, steps: int):
+    import optax  # here, not at the top: a plan that needs no optimizer step never imports it
+
     opt = getattr(optax, cfg.optimizer)(cfg.learning_rate)
     vg = jax.value_and_grad(lambda th, sp: loss(p, sp, th, cfg, steps), has_aux=True)
 
@@ -366,26 +374,45 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
     return theta
 
 
-def _verify_plan(p: Params, spec: TaskSpec, theta: Array, steps: int) -> tuple[Plan, Feasibility]:
-    """The plan at ``steps`` steps and its feasibility report, in one program per step count."""
+def _verify_program(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, steps: int):
+    """``(plan, feasibility, rollout, loss, aux)`` of ``_evaluate`` at ``steps`` steps, in one program per
+    (config, step count)."""
+    key_cfg = cfg._replace(adam_iter=0, max_iter=0, dt=0.0)  # settings the evaluation does not read
+
     def build():
-        def planned(p, spec, theta):
-            pl = plan_spec(p, spec, correction(theta, spec.duration, spec.kind), steps=steps)
-            return pl, feasibility(p, pl)
-        return exported(planned, name="refine.verify_plan", static=(steps,))
+        def run(p, spec, theta):
+            r, aux, pl, rep, cl = _evaluate(p, spec, theta, key_cfg, steps)
+            return pl, rep, cl, jnp.sum(r**2), aux
+        return exported(run, name="refine.verify", static=(key_cfg, steps))
 
-    return PROGRAMS.get(("verify", steps), build)(p, spec, theta)
+    return PROGRAMS.get(("verify", key_cfg, steps), build)(p, spec, theta)
 
 
-def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
+def _verified(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, dt: float):
+    """``verify``'s six results, then the loss and its ``LossAux`` at the full step."""
+    pl, rep, cl, val, aux = _verify_program(p, spec, np.asarray(theta, float), cfg,
+                                            int(round(float(spec.duration) / dt)))
+    emax, erms, u_ok = tracking_errors(pl, cl, p.u_max)
+    return pl, rep, cl, emax, erms, u_ok, float(val), aux
+
+
+def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT,
+           cfg: RefineConfig = RefineConfig()):
     """Re-plan one refined task at the full step and track it.
+
+    The plan has ``round(T / dt)`` steps of ``T / round(T / dt)`` s, and the PFL closed loop (saturation
+    on) runs at the same steps from the plan's start.
+
+    Args:
+        p, spec: model parameters and the task.
+        theta: correction coefficients, f64[K].
+        dt: the full step [s].
+        cfg: settings (its ``track_tol``, ``margin`` and weights enter the evaluation).
 
     Returns:
         ``(plan, feasibility, rollout, max error, RMS error, closed-loop u in U)``.
     """
-    pl, rep = _verify_plan(p, spec, np.asarray(theta, float), int(round(float(spec.duration) / dt)))
-    cl, emax, erms, u_ok = track(p, pl, dt)
-    return pl, rep, cl, emax, erms, u_ok
+    return _verified(p, spec, theta, cfg, dt)[:6]
 
 
 class Correction(NamedTuple):
@@ -400,10 +427,22 @@ def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
                 quiet: bool = True) -> TaskResult:
     """Plan one task in the band parametrization with gradient refinement, then track it.
 
+    The uncorrected plan (θ = 0) is first checked at the full step; if it is feasible and tracked it
+    is returned as it is (``iterations`` 0, its history the one evaluation at the full step), and
+    otherwise the task is refined (``band_batch``; ``wall_time_s`` counts the check too).
+
     Arguments as ``task_planner``; ``cfg`` sets the refinement.
     """
     spec = band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
-    return band_batch(p, [spec], cfg, quiet)[0]
+    t0 = time.perf_counter()
+    theta0 = np.zeros(cfg.basis)
+    pl, rep, cl, emax, erms, u_ok, val, aux = _verified(p, spec, theta0, cfg, simulate.DEFAULT_DT)
+    first_s = time.perf_counter() - t0
+    if bool(rep.feasible) and emax < cfg.track_tol and u_ok:
+        return TaskResult(pl, rep, Correction(theta0, CORRECTION_SCALE), 0, first_s, "band", spec.band, cl, emax,
+                          erms, u_ok, {"loss": np.array([val]), "violation": np.array([float(aux.plan_violation)])})
+    r = band_batch(p, [spec], cfg, quiet)[0]
+    return r._replace(wall_time_s=r.wall_time_s + first_s)
 
 
 def task_specs(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray,
@@ -432,7 +471,7 @@ def band_batch(p: Params, specs: list[TaskSpec], cfg: RefineConfig,
     r = refine_batch(p, stack(specs), cfg, quiet=quiet)
     results = []
     for k, spec in enumerate(specs):
-        pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[k])
+        pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[k], cfg=cfg)
         n = int(r.iterations[k]) + 1
         results.append(TaskResult(
             pl, rep, Correction(r.theta[k], CORRECTION_SCALE), int(r.iterations[k]), r.wall_time_s, "band",

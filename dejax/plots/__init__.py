@@ -126,12 +126,20 @@ def plot_workspace(ws, path, title: str | None = None) -> pathlib.Path:
     return _save(fig, path)
 
 
+TRAJECTORY_MARGINS = dict(left=0.07, right=0.985, bottom=0.06, top=0.93, wspace=0.2, hspace=0.12)
+HISTORY_MARGINS = dict(left=0.09, right=0.985, bottom=0.16, top=0.86, wspace=0.3)
+"""Fixed margins of the trajectory and loss figures (fractions of the figure), wide enough for their
+labels: a figure laid out by ``layout="tight"`` measures every label first, which doubled its
+drawing time."""
+
+
 def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.Path:
     """Planned against closed-loop q, the inputs with their bounds, and the voltages."""
     pl, cl = result.plan, result.closed_loop
     t = np.asarray(pl.t)
     q, qc = np.asarray(pl.q), np.asarray(cl.q)
-    fig = Figure(figsize=(12, 9), layout="tight")
+    fig = Figure(figsize=(12, 9))
+    fig.subplots_adjust(**TRAJECTORY_MARGINS)
     axs = fig.subplots(3, 2, sharex=True)
     scale = [(1e3, "qx [mm]"), (1e3, "qy [mm]"), (180 / np.pi, "α [deg]")]
     for k, (s, lab) in enumerate(scale):
@@ -179,7 +187,8 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> pathli
     plan) against gradient iteration (log scale)."""
     labels = {"violation": "planned-input violation [û²]", "settle": "settle error (scaled)"}
     second = "violation" if "violation" in history else "settle"
-    fig = Figure(figsize=(9, 3.2), layout="tight")
+    fig = Figure(figsize=(9, 3.2))
+    fig.subplots_adjust(**HISTORY_MARGINS)
     ax = fig.subplots(1, 2)
     for a, key, label in ((ax[0], "loss", "loss"), (ax[1], second, labels[second])):
         v = np.asarray(history[key], float)

@@ -8,7 +8,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..._optimise import lanes as _lanes
 from ..._optimise import lm as _lm
@@ -59,6 +58,8 @@ def _compiled(p: Params, cfg: InputSpaceConfig, steps: int):
     (residuals, aux))``; cached per (config, steps) in the process, and between processes as
     exported programs (``dejax._optimise.exported``)."""
     def build():
+        import optax  # here, not at the top: a plan that needs no input-space program never imports it
+
         opt = optax.adam(cfg.learning_rate)
 
         def step(theta, state, task, pp):
