@@ -36,8 +36,10 @@ ENTRIES = ((-24.27, 24.27, 2.0), (-20.0, 20.0, 2.0), (-24.27, 14.0, 2.0), (-24.2
            (-24.27, 24.27, 3.0), (-20.0, 20.0, 3.0), (-14.0, 14.0, 3.0))
 """alpha_start, alpha_end [deg] and T [s] of the entries, in the order they are planned (start on the left)."""
 
-SINES = ((24.0, 0.5, 0.0, 2.0),)
-"""amplitude [deg], frequency [Hz], centre [deg] and T [s] of the sine entries (Fig. 5)."""
+SINES = ((24.0, 0.5, 0.0, 2.0), (22.0, 0.25, 0.0, 3.0), (20.0, 0.5, 0.0, 1.0))
+"""amplitude [deg], frequency [Hz], centre [deg] and T [s] of the sine entries: Fig. 5, and the two
+cross sines of the refinement suite that are not input-limited (its 24°, 1 Hz sine of 1 s has both
+inputs on their bounds in its first 0.2 s: docs/benchmarks.md)."""
 
 SINE_BASIS = 49
 """Bumps of a sine entry (the planner's default for 2 s is 25)."""

@@ -63,6 +63,26 @@ def _sine_task(amp_deg, f, c_deg, T):
                                            freq=jnp.asarray(f), center=jnp.asarray(np.radians(c_deg)))
 
 
+def test_a_sine_try_from_the_library_ends_at_a_chunk_that_brings_it_no_nearer():
+    # _sine_flat: a chunk that ends within SINE_PLAN_SHARE of the tolerance (0.25 deg for this
+    # config) and brought the closest max |alpha - alpha_ref| less than SINE_GAIN nearer the sine
+    # than at its start ends the try; a chunk still gaining, or one farther than that share, does not.
+    from dejax.planning.input_space import _tasks
+
+    task, cfg = _sine_task(22.0, 0.25, 0.0, 3.0), input_space.InputSpaceConfig(track_tol_deg=0.25)
+    share = input_space.SINE_PLAN_SHARE * cfg.track_tol_deg
+
+    def chunk(track_deg):
+        return input_space.InputSpaceResult(np.zeros((2, 4)), False, len(track_deg) - 1, 0,
+                                            {"track_deg": np.asarray(track_deg, float)}, 0.0)
+
+    start = 0.062
+    assert _tasks._sine_flat(task, chunk([start, 0.0615, 0.0612]), cfg)  # 1 % nearer: flat
+    assert not _tasks._sine_flat(task, chunk([start, 0.06, 0.05]), cfg)  # 19 % nearer: still gaining
+    slow_far = [2 * share, 1.99 * share]
+    assert not _tasks._sine_flat(task, chunk(slow_far), cfg)  # flat, but farther than the share
+
+
 def test_nearest_sine_entry_directly_or_mirrored_within_its_frequency_and_duration():
     entries = (_entry(-24.27, 24.27, 2.0), _sine_entry(24.0, 0.5, 0.0, 2.0), _sine_entry(5.0, 1.0, -15.0, 2.0, seed=1))
     e, mirrored, d = _library.nearest(_sine_task(22.5, 0.5, 1.0, 2.0), entries)
@@ -200,7 +220,8 @@ def test_shipped_sine_entries_are_closer_to_their_sine_than_the_plan_may_be(para
         pl = input_space.plan(params, task, e.theta, e.config)
         assert bool(feasibility(params, pl).feasible)
         err = np.degrees(np.abs(np.asarray(pl.q[:, 2] - input_space.alpha_reference(task, pl.t)))).max()
-        assert err <= 0.2 * tol, (np.degrees(amp), f, err)
+        fig5 = np.isclose(np.degrees(amp), 24.0) and f == 0.5 and e.duration == 2.0
+        assert err <= (0.2 if fig5 else input_space.SINE_PLAN_SHARE) * tol, (np.degrees(amp), f, err)
         mirror = input_space.task_of(params, ws["q"], ws["u"], ws["stable"], "sine", -amp, f, e.duration, -c)
         b = input_space.plan(params, mirror, e.theta[::-1], e.config)
         np.testing.assert_allclose(np.asarray(b.q), np.asarray(pl.q) * MIRROR, rtol=0, atol=1e-9)

@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.backend_bases import FigureCanvasBase
 from matplotlib.figure import Figure
 from matplotlib.layout_engine import ConstrainedLayoutEngine, TightLayoutEngine
-from matplotlib.ticker import LogFormatterSciNotation
+from matplotlib.ticker import LogFormatterSciNotation, MaxNLocator
 
 STABLE, UNSTABLE = "tab:blue", "tab:red"
 
@@ -71,16 +71,17 @@ def log_axis(ax, axis: str = "y") -> None:
     target.set_minor_formatter(PlainLogFormatter(labelOnlyBase=False))
 
 
-def _save(fig, path) -> pathlib.Path:
+def _save(fig, path, crop: bool = True) -> pathlib.Path:
     """Save under ``NAME.partial`` and rename, so no half-written figure is left; returns the file written.
 
-    A figure laid out at draw time (``Figure(layout="tight")`` or ``"constrained"``) is drawn once as
-    laid out; any other is cropped to its contents (``bbox_inches="tight"``, which draws it twice).
+    A figure laid out at draw time (``Figure(layout="tight")`` or ``"constrained"``), or saved with
+    ``crop=False`` (one with fixed margins), is drawn once as it is; any other is cropped to its
+    contents (``bbox_inches="tight"``, which draws it twice).
     """
     path = figure_path(path)
     tmp = path.with_name(path.name + ".partial")
     laid_out = isinstance(fig.get_layout_engine(), (TightLayoutEngine, ConstrainedLayoutEngine))
-    bbox = None if laid_out else "tight"
+    bbox = None if laid_out or not crop else "tight"
     try:
         fig.savefig(tmp, format=path.suffix[1:].lower(), dpi=130, bbox_inches=bbox)
         os.replace(tmp, path)
@@ -129,8 +130,7 @@ def plot_workspace(ws, path, title: str | None = None) -> pathlib.Path:
 TRAJECTORY_MARGINS = dict(left=0.07, right=0.985, bottom=0.06, top=0.93, wspace=0.2, hspace=0.12)
 HISTORY_MARGINS = dict(left=0.09, right=0.985, bottom=0.16, top=0.86, wspace=0.3)
 """Fixed margins of the trajectory and loss figures (fractions of the figure), wide enough for their
-labels: a figure laid out by ``layout="tight"`` measures every label first, which doubled its
-drawing time."""
+labels, so that each is drawn once (a tight layout or crop measures every label in a first draw)."""
 
 
 def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.Path:
@@ -179,7 +179,7 @@ def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.P
     fig.suptitle(title or "", fontsize=10)
     axs[2, 1].set_title(f"feasible={bool(rep.feasible)}  u in [{float(rep.u_min):.3f}, {float(rep.u_max):.3f}] N  "
                         f"iterations={result.iterations}", fontsize=8)
-    return _save(fig, path)
+    return _save(fig, path, crop=False)
 
 
 def plot_refine_history(history: dict, path, title: str | None = None) -> pathlib.Path:
@@ -195,11 +195,12 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> pathli
         a.plot(np.arange(len(v)), np.where(v > 0, v, np.nan), marker=".")
         log_axis(a)
         a.set_xlabel("iteration")
+        a.xaxis.set_major_locator(MaxNLocator(integer=True))
         a.set_ylabel(label)
         a.grid(True, which="both", alpha=0.3)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return _save(fig, path, crop=False)
 
 
 def plot_plan(result, path, title: str | None = None) -> pathlib.Path:

@@ -51,6 +51,16 @@ BASIN_CHECK = 50
 """A rest-to-rest try from a library guess is checked against ``BASIN_DROP`` every this many steps; one
 that has found the basin is continued (``continuation_config``) at once, not after all its steps."""
 
+SINE_CHECK = 10
+"""A sine's try from a library guess runs in chunks of this many Levenberg–Marquardt steps (``SINE_GAIN``)."""
+
+SINE_GAIN = 0.1
+"""A sine's try from a library guess ends after a chunk (``SINE_CHECK``) that brought its closest max
+``|α − α_ref|`` less than this fraction nearer the sine, once that is within ``SINE_PLAN_SHARE`` of the
+tolerance: near a solved entry the steps toward ``track_stop`` then buy a few thousandths of a degree
+each, at the cost of a rollout and a Jacobian."""
+
+
 CONTINUE_ITER = 300
 """Levenberg–Marquardt steps of the continuation of a try that found the basin (``BASIN_DROP``)."""
 

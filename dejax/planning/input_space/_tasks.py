@@ -17,7 +17,7 @@ from .._retry import NO_HUMP
 from .._tasks import TaskResult, track
 from .._zero_dynamics import Feasibility, Plan, feasibility, plan_from_samples
 from ._homotopy import pose_steps
-from ._library import BASIN_CHECK, continuation_config, in_basin, library_config, warm_start
+from ._library import BASIN_CHECK, SINE_CHECK, SINE_GAIN, continuation_config, in_basin, library_config, warm_start
 from ._objective import end_error, end_tolerance
 from ._optimise import (
     PROGRAMS,
@@ -226,27 +226,30 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
         return out
 
     def try_entry(ks: list[int], c: InputSpaceConfig, guesses: dict) -> dict:
-        """The tries of the tasks ks from their library guesses with c: ``{i: (result, config)}``. Rest to
-        rest (LM from the start), in chunks of ``BASIN_CHECK`` steps up to ``c.max_iter``: a task that
-        has not arrived but whose loss has fallen by ``BASIN_DROP`` over its chunks so far is continued
-        along the basin's valley (``continuation_config``) from its last iterate at once; one whose LM
-        stalled (stopped short of its chunk) is not run again. A try's result holds the history of all
-        its chunks; a continuation's, its own."""
+        """The tries of the tasks ks from their library guesses with c: ``{i: (result, config)}``, LM
+        from the start in chunks up to ``c.max_iter``. Rest to rest, chunks of ``BASIN_CHECK`` steps: a
+        task that has not arrived but whose loss has fallen by ``BASIN_DROP`` over its chunks so far is
+        continued along the basin's valley (``continuation_config``) from its last iterate at once. A
+        sine, chunks of ``SINE_CHECK`` steps: one whose chunk brought it less than ``SINE_GAIN``
+        nearer the sine while within ``SINE_PLAN_SHARE`` of its tolerance ends there (``_sine_flat``).
+        A task whose LM stalled (stopped short of its chunk) is not run again. A try's result holds the
+        history of all its chunks; a continuation's, its own."""
         theta0 = np.stack([guesses[i].theta for i in ks])
-        if int(tasks[ks[0]].kind) != REST_TO_REST or c.adam_iter > 0:
+        if c.adam_iter > 0:
             return {i: (r, c) for i, r in zip(ks, run(ks, c, theta0))}
+        rest_to_rest = int(tasks[ks[0]].kind) == REST_TO_REST
         theta, hists = dict(zip(ks, theta0)), {i: [] for i in ks}
         more, out, active, done = continuation_config(c), {}, list(ks), 0
         while active:
-            n = min(BASIN_CHECK, max(c.max_iter - done, 0))
+            n = min(BASIN_CHECK if rest_to_rest else SINE_CHECK, max(c.max_iter - done, 0))
             deeper, stalled = [], []
             for i, r in zip(active, run(active, c._replace(max_iter=n), np.stack([theta[i] for i in active]))):
                 hists[i].append(r.history)
                 whole = {k: np.concatenate([np.asarray(h[k], float) for h in hists[i]]) for k in r.history}
                 out[i], theta[i] = (r._replace(history=whole), c), np.asarray(r.theta)
-                if not r.success and in_basin(whole["loss"]):
+                if rest_to_rest and not r.success and in_basin(whole["loss"]):
                     deeper.append(i)
-                elif not r.success and r.iterations < n:
+                elif not r.success and (r.iterations < n or (not rest_to_rest and _sine_flat(tasks[i], r, c))):
                     stalled.append(i)
             active = [i for i in active if not out[i][0].success and i not in deeper and i not in stalled]
             done += n
@@ -315,6 +318,15 @@ def _sine_close_enough(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig)
     """A sine whose optimisation stopped short of ``track_stop`` but whose result (its iterate closest
     to the sine) uses at most ``SINE_PLAN_SHARE`` of its tolerance: it needs no restart."""
     return int(task.kind) == TRACK_SINE and _sine_track_deg(res) <= SINE_PLAN_SHARE * cfg.track_tol_deg
+
+
+def _sine_flat(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig) -> bool:
+    """A sine's chunk of steps (``res``, its history from the chunk's start) that ends
+    ``_sine_close_enough`` and brought its closest max ``|α − α_ref|`` less than ``SINE_GAIN`` nearer the
+    sine than at the chunk's start."""
+    track = np.asarray(res.history.get("track_deg", []), float)
+    return (_sine_close_enough(task, res, cfg) and track.size > 0 and np.isfinite(track[0])
+            and _sine_track_deg(res) > (1.0 - SINE_GAIN) * track[0])
 
 
 def _closer_to_sine(task: Task, res: InputSpaceResult, than: InputSpaceResult) -> bool:
