@@ -427,7 +427,8 @@ def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypat
     # loss (over its chunks so far) fell by BASIN_DROP is continued at once by LM from its last θ for
     # CONTINUE_ITER steps, with the terminal term, before the chain (in the entry's basis; a success
     # there ends the chain, and the path names the entry and the continuation's config). A chunk that
-    # arrives ends the try (its history is the whole try's); one whose LM stalled ends it too. One
+    # arrives ends the try (its history is the whole try's, each later chunk's re-evaluated start
+    # left out); one whose LM stalled ends it too. One
     # whose loss never fell so far runs its LIBRARY_ITER steps and goes on to the chain, as does a
     # continuation that fails.
     monkeypatch.setattr(_library, "LIBRARY_ITER", library_iter)
@@ -480,9 +481,55 @@ def test_a_library_try_that_found_the_basin_is_continued(params, fig4, monkeypat
             assert r.path.config == more and r.path.guess.startswith("library:")
         elif arrives:  # solved by a chunk: the try's config, its whole history
             assert r.path.config == input_space.library_config(cfg, entry) and r.path.guess.startswith("library:")
-            np.testing.assert_array_equal(r.history["loss"], np.concatenate(histories[:arrives]))
+            np.testing.assert_array_equal(r.history["loss"], np.concatenate(  # later chunks' starts left out
+                [histories[0]] + [h[1:] for h in histories[1:arrives]]))
         else:
             assert starts[-1] is None and r.path.guess == input_space.FIRST_GUESS
+
+
+def test_a_sine_try_from_the_library_runs_in_chunks_until_it_gains_too_little(params, paper_workspace, monkeypatch):
+    # A sine's try from a library entry runs in chunks of SINE_CHECK steps, each from the last one's
+    # θ. It ends after a chunk that brought its closest max |α − α_ref| no nearer the sine, or less
+    # than SINE_GAIN nearer while within SINE_PLAN_SHARE of the tolerance (then it is the result and
+    # the chain never runs), or at LIBRARY_ITER steps; a try that ends farther than that share goes on
+    # to the chain. Stand-ins for the optimiser (each chunk's history is [start, closest]) and for
+    # the final check.
+    ws = paper_workspace
+    entry = next(e for e in _library.shipped() if e.sine is not None and e.duration == 2.0)
+    amp, f, c = entry.sine
+    cfg = input_space.default_config("sine", amp, 2.0)
+    share = input_space.SINE_PLAN_SHARE * cfg.track_tol_deg
+    check, chunks_max = _library.SINE_CHECK, _library.LIBRARY_ITER // _library.SINE_CHECK
+    cases = (([[0.5 * share, 0.49 * share]], False),  # close, and 2 % nearer: ends, no chain
+             ([[2 * share, 2 * share]], True),  # far, and no nearer: ends, then the chain
+             ([[4 * share, 2 * share], [2 * share, 0.8 * share], [0.8 * share, 0.78 * share]], False),
+             ([[100 * share * 0.8**k, 100 * share * 0.8 ** (k + 1)] for k in range(chunks_max)], True))  # to the end
+    for histories, chain in cases:
+        seen, starts = [], []
+
+        def fake_optimise_batch(p, ts, cc, theta0=None, quiet=True):
+            chunk = cc.max_iter <= check
+            seen.append("chunk" if chunk else "chain")
+            starts.append(None if theta0 is None else np.array(theta0[0]))
+            th = (np.asarray(theta0[0]) + 1.0) if chunk else np.zeros((2, cc.basis))
+            track = histories[seen.count("chunk") - 1] if chunk else [0.0, 0.0]
+            hist = {"loss": np.ones(2), "settle": np.zeros(2), "overshoot": np.zeros(2), "track_deg": np.array(track)}
+            return [input_space.InputSpaceResult(th, not chunk, cc.max_iter if chunk else 5, 0, hist, 1.0) for _ in ts]
+
+        monkeypatch.setattr(input_space._tasks, "optimise_batch", fake_optimise_batch)
+        monkeypatch.setattr(input_space._tasks, "_input_result", lambda p, t, res, cc, n, *a: (res, cc, n))
+        res, used, n = input_space.input_task(params, ws["q"], ws["u"], ws["stable"], "sine", amp, f, 2.0, c, cfg,
+                                              library=(entry,))
+        k = len(histories)
+        assert seen == ["chunk"] * k + (["chain"] if chain else [])
+        assert n == k * check + (5 if chain else 0)
+        np.testing.assert_allclose(starts[0], entry.theta, rtol=1e-12, atol=0)  # the first from the entry
+        for j in range(1, k):  # each later chunk from the last one's θ
+            np.testing.assert_array_equal(starts[j], starts[j - 1] + 1.0)
+        if not chain:  # the try is the result, with its chunks' histories (later starts left out)
+            assert used.basis == entry.config.basis
+            np.testing.assert_array_equal(res.history["track_deg"],
+                                          np.concatenate([histories[0]] + [h[1:] for h in histories[1:]]))
 
 
 def test_library_tries_are_batched_by_their_own_step_count(params, fig4, monkeypatch):

@@ -163,9 +163,15 @@ def test_refine_task_from_zero_is_feasible_at_once(params, paper_workspace, monk
     assert len(r.history["loss"]) == 1 and np.isfinite(r.history["loss"]).all()
     spec = planning.band_task(params, ws["q"], ws["u"], ws["stable"], "sine", np.radians(3.0), 1.0, 0.5,
                               np.radians(-18.0))
-    val, aux = refinement.loss(params, spec, jnp.zeros(CFG.basis), CFG, int(round(0.5 / simulate.DEFAULT_DT)))
+    full = int(round(0.5 / simulate.DEFAULT_DT))
+    loss = jax.jit(lambda th: refinement.loss(params, spec, th, CFG, full))
+    val, aux = loss(jnp.zeros(CFG.basis))
     assert abs(r.history["loss"][0] - float(val)) < 1e-20 and float(val) < 1e-20
     assert r.history["violation"][0] == float(aux.plan_violation) == 0.0
+    # The same program at a θ that leaves U: its loss is the refinement's loss at the full step.
+    _, _, _, val_bad, _ = refinement._verify_program(params, spec, BAD, CFG, full)
+    ref_bad, _ = loss(jnp.asarray(BAD))
+    assert float(ref_bad) > 1e-4 and np.isclose(float(val_bad), float(ref_bad), rtol=1e-10, atol=0)
     cl, emax, _, u_ok = planning.track(params, r.plan, 1e-4)
     scale = np.abs(np.asarray(cl.q)).max()
     assert np.abs(np.asarray(r.closed_loop.q) - np.asarray(cl.q)).max() < 1e-12 * scale
@@ -183,6 +189,9 @@ def test_refine_task_refines_a_first_guess_that_fails_at_the_full_step(params, p
     assert not bool(rep0.feasible)
     assert r.iterations > 0 and bool(r.report.feasible) and r.tracking_max < 1e-5 and r.closed_loop_u_ok
     assert len(r.history["loss"]) == r.iterations + 1
+    # With no iterations allowed, the uncorrected plan is the result, and no refinement program is built.
+    r0 = refinement.refine_task(params, *args, cfg=CFG._replace(max_iter=0))
+    assert r0.iterations == 0 and not bool(r0.report.feasible) and len(r0.history["loss"]) == 1
 
 
 def test_crosses_straight_pose():

@@ -377,7 +377,8 @@ def _levenberg_marquardt(p, specs, cfg, steps, theta, done, iters, loss_h, viol_
 def _verify_program(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, steps: int):
     """``(plan, feasibility, rollout, loss, aux)`` of ``_evaluate`` at ``steps`` steps, in one program per
     (config, step count)."""
-    key_cfg = cfg._replace(adam_iter=0, max_iter=0, dt=0.0)  # settings the evaluation does not read
+    key_cfg = RefineConfig(margin=cfg.margin, track_tol=cfg.track_tol, w_plan=cfg.w_plan, w_cl=cfg.w_cl,
+                           w_track=cfg.w_track, w_end=cfg.w_end, w_reg=cfg.w_reg)  # those it reads
 
     def build():
         def run(p, spec, theta):
@@ -396,8 +397,7 @@ def _verified(p: Params, spec: TaskSpec, theta: Array, cfg: RefineConfig, dt: fl
     return pl, rep, cl, emax, erms, u_ok, float(val), aux
 
 
-def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT,
-           cfg: RefineConfig = RefineConfig()):
+def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT_DT):
     """Re-plan one refined task at the full step and track it.
 
     The plan has ``round(T / dt)`` steps of ``T / round(T / dt)`` s, and the PFL closed loop (saturation
@@ -407,12 +407,11 @@ def verify(p: Params, spec: TaskSpec, theta: Array, dt: float = simulate.DEFAULT
         p, spec: model parameters and the task.
         theta: correction coefficients, f64[K].
         dt: the full step [s].
-        cfg: settings (its ``track_tol``, ``margin`` and weights enter the evaluation).
 
     Returns:
         ``(plan, feasibility, rollout, max error, RMS error, closed-loop u in U)``.
     """
-    return _verified(p, spec, theta, cfg, dt)[:6]
+    return _verified(p, spec, theta, RefineConfig(), dt)[:6]
 
 
 class Correction(NamedTuple):
@@ -427,9 +426,10 @@ def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
                 quiet: bool = True) -> TaskResult:
     """Plan one task in the band parametrization with gradient refinement, then track it.
 
-    The uncorrected plan (θ = 0) is first checked at the full step; if it is feasible and tracked it
-    is returned as it is (``iterations`` 0, its history the one evaluation at the full step), and
-    otherwise the task is refined (``band_batch``; ``wall_time_s`` counts the check too).
+    The uncorrected plan (θ = 0) is first checked at the full step; if it is feasible and tracked (or
+    ``cfg.max_iter`` is 0) it is returned as it is (``iterations`` 0, its history the one evaluation at
+    the full step), and otherwise the task is refined (``band_batch``; ``wall_time_s`` counts the check
+    too).
 
     Arguments as ``task_planner``; ``cfg`` sets the refinement.
     """
@@ -438,7 +438,7 @@ def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
     theta0 = np.zeros(cfg.basis)
     pl, rep, cl, emax, erms, u_ok, val, aux = _verified(p, spec, theta0, cfg, simulate.DEFAULT_DT)
     first_s = time.perf_counter() - t0
-    if bool(rep.feasible) and emax < cfg.track_tol and u_ok:
+    if (bool(rep.feasible) and emax < cfg.track_tol and u_ok) or cfg.max_iter == 0:
         return TaskResult(pl, rep, Correction(theta0, CORRECTION_SCALE), 0, first_s, "band", spec.band, cl, emax,
                           erms, u_ok, {"loss": np.array([val]), "violation": np.array([float(aux.plan_violation)])})
     r = band_batch(p, [spec], cfg, quiet)[0]
@@ -471,7 +471,7 @@ def band_batch(p: Params, specs: list[TaskSpec], cfg: RefineConfig,
     r = refine_batch(p, stack(specs), cfg, quiet=quiet)
     results = []
     for k, spec in enumerate(specs):
-        pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[k], cfg=cfg)
+        pl, rep, cl, emax, erms, u_ok = verify(p, spec, r.theta[k])
         n = int(r.iterations[k]) + 1
         results.append(TaskResult(
             pl, rep, Correction(r.theta[k], CORRECTION_SCALE), int(r.iterations[k]), r.wall_time_s, "band",

@@ -127,10 +127,9 @@ def plot_workspace(ws, path, title: str | None = None) -> pathlib.Path:
     return _save(fig, path)
 
 
-TRAJECTORY_MARGINS = dict(left=0.07, right=0.985, bottom=0.06, top=0.93, wspace=0.2, hspace=0.12)
-HISTORY_MARGINS = dict(left=0.09, right=0.985, bottom=0.16, top=0.86, wspace=0.3)
-"""Fixed margins of the trajectory and loss figures (fractions of the figure), wide enough for their
-labels, so that each is drawn once (a tight layout or crop measures every label in a first draw)."""
+TRAJECTORY_MARGINS = dict(left=0.075, right=0.985, bottom=0.06, top=0.93, wspace=0.3, hspace=0.12)
+"""Fixed margins of the trajectory figure (fractions of the figure), wide enough for its labels, so
+that it is drawn once (a tight layout or crop measures every label in a first draw)."""
 
 
 def plot_trajectory(result, params, path, title: str | None = None) -> pathlib.Path:
@@ -187,8 +186,7 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> pathli
     plan) against gradient iteration (log scale)."""
     labels = {"violation": "planned-input violation [û²]", "settle": "settle error (scaled)"}
     second = "violation" if "violation" in history else "settle"
-    fig = Figure(figsize=(9, 3.2))
-    fig.subplots_adjust(**HISTORY_MARGINS)
+    fig = Figure(figsize=(9, 3.2), layout="tight")  # its log-axis labels vary too much for fixed margins
     ax = fig.subplots(1, 2)
     for a, key, label in ((ax[0], "loss", "loss"), (ax[1], second, labels[second])):
         v = np.asarray(history[key], float)
@@ -200,7 +198,7 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> pathli
         a.grid(True, which="both", alpha=0.3)
     if title:
         fig.suptitle(title)
-    return _save(fig, path, crop=False)
+    return _save(fig, path)
 
 
 def plot_plan(result, path, title: str | None = None) -> pathlib.Path:

@@ -244,8 +244,9 @@ def _solve(p: Params, tasks: list[Task], cfgs: list[InputSpaceConfig], dt: float
             n = min(BASIN_CHECK if rest_to_rest else SINE_CHECK, max(c.max_iter - done, 0))
             deeper, stalled = [], []
             for i, r in zip(active, run(active, c._replace(max_iter=n), np.stack([theta[i] for i in active]))):
-                hists[i].append(r.history)
-                whole = {k: np.concatenate([np.asarray(h[k], float) for h in hists[i]]) for k in r.history}
+                hists[i].append(r.history)  # a later chunk's first record re-evaluates its start: left out
+                whole = {k: np.concatenate([np.asarray(h[k], float)[(j > 0):] for j, h in enumerate(hists[i])])
+                         for k in r.history}
                 out[i], theta[i] = (r._replace(history=whole), c), np.asarray(r.theta)
                 if rest_to_rest and not r.success and in_basin(whole["loss"]):
                     deeper.append(i)
@@ -321,12 +322,15 @@ def _sine_close_enough(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig)
 
 
 def _sine_flat(task: Task, res: InputSpaceResult, cfg: InputSpaceConfig) -> bool:
-    """A sine's chunk of steps (``res``, its history from the chunk's start) that ends
-    ``_sine_close_enough`` and brought its closest max ``|α − α_ref|`` less than ``SINE_GAIN`` nearer the
-    sine than at the chunk's start."""
+    """A sine's chunk of steps (``res``, its history from the chunk's start) that brought its closest max
+    ``|α − α_ref|`` no nearer the sine than at the chunk's start (the next chunk, from the same
+    iterate with the same damping, would repeat it), or less than ``SINE_GAIN`` nearer while ending
+    ``_sine_close_enough``."""
     track = np.asarray(res.history.get("track_deg", []), float)
-    return (_sine_close_enough(task, res, cfg) and track.size > 0 and np.isfinite(track[0])
-            and _sine_track_deg(res) > (1.0 - SINE_GAIN) * track[0])
+    if track.size == 0 or not np.isfinite(track[0]):
+        return False
+    best = _sine_track_deg(res)
+    return best >= track[0] or (_sine_close_enough(task, res, cfg) and best > (1.0 - SINE_GAIN) * track[0])
 
 
 def _closer_to_sine(task: Task, res: InputSpaceResult, than: InputSpaceResult) -> bool:
