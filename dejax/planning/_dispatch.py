@@ -8,7 +8,7 @@ import numpy as np
 
 from ..model import Params
 from ._goals import Goal, goal
-from ._tasks import TaskResult
+from ._tasks import TaskResult, tracked
 from .input_space._parametrization import default_config
 from .input_space._tasks import goal_met, input_batch, input_task
 from .refinement import RefineConfig, band_batch, batch_config, refine_task, task_specs
@@ -19,17 +19,12 @@ def task_goal(task: tuple, r: TaskResult) -> Goal:
     return goal(task, r.plan.t, r.plan.q, r.plan.qd)
 
 
-def _tracked(r: TaskResult, track_tol: float) -> bool:
-    """The saturated closed loop stayed within ``track_tol`` [m, rad] of the plan, its input in U."""
-    return r.tracking_max < track_tol and bool(r.closed_loop_u_ok)
-
-
 def succeeded(r: TaskResult, task: tuple | None = None, track_tol: float = RefineConfig().track_tol) -> bool:
     """A planned, tracked task's verdict: u in U at every sample, the saturated closed loop within
     ``track_tol`` [m, rad] of the plan with its input in U, for an input-space plan its own arrival
     (``goal_met``), and, given the request ``task`` (``(profile, a, b, duration, center)``, rad, Hz,
     s), the task's goal measured against it (``task_goal``)."""
-    ok = bool(r.report.feasible) and _tracked(r, track_tol)
+    ok = bool(r.report.feasible) and tracked(r, track_tol)
     if ok and r.parametrization == "input":
         ok = goal_met(r.path)[0]
     if ok and task is not None:
@@ -42,10 +37,10 @@ def verdict(r: TaskResult, task: tuple, track_tol: float = RefineConfig().track_
     plan came to it."""
     if bool(r.report.diverged):
         return False, "the zero dynamics diverged (qx blew up); no finite plan"
-    g, tracked = task_goal(task, r), _tracked(r, track_tol)
-    ok = bool(r.report.feasible) and tracked and g.met
+    g, on_plan = task_goal(task, r), tracked(r, track_tol)
+    ok = bool(r.report.feasible) and on_plan and g.met
     parts = [g.note, f"u in U: {bool(r.report.feasible)} (margin {float(r.report.margin):.4f} N)",
-             f"tracked within {track_tol:g}: {tracked} (max |dq| {r.tracking_max:.3g})"]
+             f"tracked within {track_tol:g}: {on_plan} (max |dq| {r.tracking_max:.3g})"]
     if r.parametrization == "input":
         met, note = goal_met(r.path)
         ok = ok and met

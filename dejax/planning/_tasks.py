@@ -245,6 +245,11 @@ def track(p: Params, pl: Plan, dt: float):
     return (cl, *tracking_errors(pl, cl, p.u_max))
 
 
+def tracked(r: TaskResult, track_tol: float) -> bool:
+    """The saturated closed loop of a result stayed within ``track_tol`` [m, rad] of its plan, its input in U."""
+    return r.tracking_max < track_tol and bool(r.closed_loop_u_ok)
+
+
 def tracking_errors(pl: Plan, cl, u_max: float) -> tuple[float, float, bool]:
     """``(max, RMS of |q − q_planned|, u in [0, u_max] at every step)`` of a closed-loop rollout ``cl``
     (``simulate.Rollout``) of the plan ``pl``, on the host; a non-finite rollout gives ``(inf, inf, False)``."""

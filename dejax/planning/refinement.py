@@ -56,7 +56,7 @@ from .._progress import Progress
 from ..model import Array, Params
 from ._chebyshev import chebyshev_eval
 from ._common import TimeFn, each_task
-from ._tasks import TaskResult, TaskSpec, band_task, plan_spec, tracking_errors
+from ._tasks import TaskResult, TaskSpec, band_task, plan_spec, tracked, tracking_errors
 from ._zero_dynamics import feasibility
 
 CORRECTION_SCALE = 1e-3
@@ -437,12 +437,12 @@ def refine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nda
     t0 = time.perf_counter()
     theta0 = np.zeros(cfg.basis)
     pl, rep, cl, emax, erms, u_ok, val, aux = _verified(p, spec, theta0, cfg, simulate.DEFAULT_DT)
-    first_s = time.perf_counter() - t0
-    if (bool(rep.feasible) and emax < cfg.track_tol and u_ok) or cfg.max_iter == 0:
-        return TaskResult(pl, rep, Correction(theta0, CORRECTION_SCALE), 0, first_s, "band", spec.band, cl, emax,
-                          erms, u_ok, {"loss": np.array([val]), "violation": np.array([float(aux.plan_violation)])})
+    first = TaskResult(pl, rep, Correction(theta0, CORRECTION_SCALE), 0, time.perf_counter() - t0, "band", spec.band,
+                       cl, emax, erms, u_ok, {"loss": np.array([val]), "violation": np.array([float(aux.plan_violation)])})
+    if (bool(rep.feasible) and tracked(first, cfg.track_tol)) or cfg.max_iter == 0:
+        return first
     r = band_batch(p, [spec], cfg, quiet)[0]
-    return r._replace(wall_time_s=r.wall_time_s + first_s)
+    return r._replace(wall_time_s=r.wall_time_s + first.wall_time_s)
 
 
 def task_specs(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarray,
