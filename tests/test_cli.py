@@ -93,6 +93,34 @@ def test_bad_dejax_workers_is_a_user_error(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "w.h5").exists()
 
 
+def test_the_console_script_keeps_its_output_exit_code_and_exit_handlers(tmp_path):
+    # run() ends the process with os._exit: what the command printed, its exit code and the exit
+    # handlers (here one that writes a file) must all survive that.
+    marker, out = tmp_path / "atexit.txt", tmp_path / "w.h5"
+    code = ("import atexit, sys; from dejax.cli import run; "
+            f"atexit.register(lambda: open({str(marker)!r}, 'w').write('ran')); sys.argv[0] = 'dejax'; run()")
+    r = subprocess.run([sys.executable, "-c", code, "workspace", "--out", str(out), "--grid", "10", "10", "10"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "feasible" in r.stdout and r.stdout.endswith("\n")  # the summary's last line arrived
+    assert marker.read_text() == "ran" and io.load_workspace(out).q.shape[1] == 3
+    marker.unlink()
+    r = subprocess.run([sys.executable, "-c", code, "workspace", "--out", str(tmp_path / "no" / "w.h5")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.startswith("dejax: error:") and marker.read_text() == "ran"
+
+
+def test_a_closed_standard_output_ends_with_141_and_no_traceback(tmp_path):
+    out = tmp_path / "w.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "dejax", "workspace", "--out", str(out), "--grid", "10", "10", "10"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader goes away before the summary is printed (``dejax ... | head -0``)
+    err = proc.stderr.read().decode()
+    assert proc.wait() == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err
+    assert io.load_workspace(out).q.shape[1] == 3  # the file was written before the summary
+
+
 @pytest.fixture(scope="module")
 def small_workspace(tmp_path_factory):
     out = tmp_path_factory.mktemp("plan") / "w.h5"

@@ -7,6 +7,8 @@ which ``main`` prints as one line with exit code 2.
 from __future__ import annotations
 
 import argparse
+import atexit
+import os
 import sys
 
 from .. import __version__
@@ -40,7 +42,8 @@ def _library_errors() -> tuple:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one ``dejax`` command; returns its exit code (0, 2 for bad input, 130 when interrupted).
+    """Run one ``dejax`` command; returns its exit code (0, 2 for bad input, 130 when interrupted, 141
+    when its standard output was closed by the reader).
 
     Bad input (``UserError`` and the library's validation errors) is printed as one line on stderr,
     with no traceback; no command leaves a file under the requested output name when it fails.
@@ -73,9 +76,32 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dejax: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout closed by its reader (``dejax ... | head``): the files are written
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 141
 
 
-__all__ = ["UserError", "build_parser", "main"]
+def run() -> None:
+    """The ``dejax`` console script (and ``python -m dejax``): ``main`` on ``sys.argv``, then exit with its code.
+
+    Once the command has returned, its work is done and its files are written and closed (its
+    worker pool, ``dejax._optimise.lanes``, is idle). The process then runs the exit handlers
+    (``atexit``: JAX's clean-up, logging, h5py), flushes the standard streams and ends with
+    ``os._exit``, skipping the interpreter's teardown of every loaded module and compiled
+    program, which writes nothing and is slow with JAX loaded. An exception that ``main`` does
+    not handle ends the process the normal way, with its traceback.
+    """
+    rc = main()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can be written to it
+            pass
+    os._exit(rc)
+
+
+__all__ = ["UserError", "build_parser", "main", "run"]
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
