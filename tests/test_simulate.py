@@ -97,3 +97,42 @@ def test_rollouts_vmap_and_grad(params):
     batched = jax.vmap(lambda s: simulate.open_loop(params, s, jnp.zeros(3), u).q[-1])(starts)
     single = simulate.open_loop(params, starts[1], jnp.zeros(3), u).q[-1]
     np.testing.assert_allclose(batched[1], single, rtol=1e-14, atol=1e-17)
+
+
+def test_the_rolled_rk4_step_is_the_written_out_formula(params):
+    # rk4_stages rolls the four stages into one loop; its step must be the classical formula's,
+    # here on the plant (eq. 1 under a fixed input) from a moving state, to 1e-13 of the state.
+    x = jnp.array([0.012, 0.037, -0.35, 0.05, -0.02, 1.3])
+    u = jnp.array([0.1, 0.4])
+    dt = 1e-3
+
+    def f(xx):
+        return simulate.plant_rhs(params, xx, u)
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    want = np.asarray(x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    got = np.asarray(jax.jit(lambda xx: simulate.rk4_step(f, xx, dt))(x))
+    assert np.abs(got - want).max() <= 1e-13 * np.abs(want).max()
+    assert np.abs(got - np.asarray(x)).max() > 1e-4  # the step moved the state
+
+
+def test_rk4_stages_passes_each_stage_its_argument_and_returns_the_first_stage_aux():
+    # With ẋ = g(t), the stage arguments the times t, t + dt/2, t + dt/2, t + dt, RK4 is Simpson's rule.
+    t0, dt = 0.3, 0.2
+
+    def f(x, t):
+        return jnp.cos(3.0 * t) * jnp.ones_like(x), jnp.array([t, 2.0 * t])
+
+    ts = t0 + dt * jnp.asarray(simulate.RK4_NODES)
+    x1, aux = simulate.rk4_stages(f, jnp.zeros(2), dt, ts)
+    simpson = dt / 6.0 * (np.cos(3 * t0) + 4 * np.cos(3 * (t0 + dt / 2)) + np.cos(3 * (t0 + dt)))
+    np.testing.assert_allclose(np.asarray(x1), simpson, rtol=0, atol=1e-16)
+    np.testing.assert_array_equal(np.asarray(aux), [t0, 2 * t0])  # stage 1's, not stage 4's
+    g = jax.grad(lambda d: simulate.rk4_stages(f, jnp.zeros(2), d, t0 + d * jnp.asarray(simulate.RK4_NODES))[0][0])(dt)
+    eps = 1e-6
+    fd = (simulate.rk4_stages(f, jnp.zeros(2), dt + eps, t0 + (dt + eps) * jnp.asarray(simulate.RK4_NODES))[0][0]
+          - simulate.rk4_stages(f, jnp.zeros(2), dt - eps, t0 + (dt - eps) * jnp.asarray(simulate.RK4_NODES))[0][0]) / (2 * eps)
+    assert abs(float(g) - float(fd)) <= 1e-8 * abs(float(fd))  # differentiable through the rolled loop

@@ -70,24 +70,22 @@ def _centre_point(p: Params, qx: Array, guess: Array, iterations: int = 30) -> t
     jac_r = jax.jacfwd(r_twice, has_aux=True)  # v ↦ (∂r/∂v, r): one trace of r for both
     hess_c = jax.jacfwd(grad_c, has_aux=True)  # v ↦ (∇²c, (∇c, c)): one trace of ∇c for all three
 
-    def kkt(v, lam):
-        (jr, rv), (cv, gc) = jac_r(v), jax.value_and_grad(c)(v)
-        return 2.0 * jr.T @ rv + lam * gc, cv, jr, gc
-
-    def step(state, _):
+    def step(state, i):  # one Gauss–Newton–KKT step, and the KKT terms at its start
         v, lam = state
         (jr, rv), (hc, (gc, cv)) = jac_r(v), hess_c(v)
-        grad_l = 2.0 * jr.T @ rv + lam * gc
+        grad_obj = 2.0 * jr.T @ rv  # the objective's gradient 2 (∂r/∂v)ᵀ r
+        lam = jnp.where(i == 0, -grad_obj @ gc / (gc @ gc), lam)  # the first step's multiplier: least squares
+        grad_l = grad_obj + lam * gc
         h = 2.0 * jr.T @ jr + lam * hc
         a = jnp.block([[h, gc[:, None]], [gc[None, :], jnp.zeros((1, 1))]])
         d = jnp.linalg.solve(a, -jnp.concatenate([grad_l, cv[None]]))
-        return (v + d[:2], lam + d[2]), None
+        return (v + d[:2], lam + d[2]), (v, grad_l, cv, gc)
 
     v0 = jnp.stack([guess[0], guess[1] * p.Lb])
-    grad0, _, _, gc0 = kkt(v0, 0.0)  # the objective's gradient 2 (∂r/∂v)ᵀ r at v0
-    lam0 = -grad0 @ gc0 / (gc0 @ gc0)
-    (v, lam), _ = jax.lax.scan(step, (v0, lam0), None, iterations)
-    grad_l, cv, _, gc = kkt(v, lam)
+    # One step more than ``iterations``: the last one's start is the result, and its KKT terms
+    # are the residual's (one copy of the model's derivatives in the compiled program).
+    _, (vs, grad_ls, cvs, gcs) = jax.lax.scan(step, (v0, jnp.zeros(())), jnp.arange(iterations + 1))
+    v, grad_l, cv, gc = vs[-1], grad_ls[-1], cvs[-1], gcs[-1]
     # Distance to the equilibrium surface [m], and stationarity in units of
     # the objective per micrometre of slice motion (both should be ≪ 1).
     res = jnp.maximum(jnp.abs(cv) / jnp.linalg.norm(gc) / CENTRE_TOL, jnp.abs(grad_l).max() * 1e-6 / STATIONARITY_TOL)

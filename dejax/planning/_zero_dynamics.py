@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from .. import control, model
 from ..model import Array, Params
+from ..simulate import rk4_stages
 from ._common import TimeFn
 from ._profiles import derivatives
 
@@ -147,15 +148,12 @@ def _plan_zero_dynamics_sampled(p: Params, slave: int, samples: tuple[Array, Arr
 
     def rhs(x, j):
         q, qd, qdd = assemble(x, j)
-        return jnp.stack([x[1], _slave_acceleration(p, slave, q, qd, qdd)])
+        return jnp.stack([x[1], _slave_acceleration(p, slave, q, qd, qdd)]), ()
 
     def step(x, js):
         j0, jm, j1 = js  # the jet at t, t + dt/2 and t + dt
-        k1 = rhs(x, j0)
-        k2 = rhs(x + 0.5 * dt * k1, jm)
-        k3 = rhs(x + 0.5 * dt * k2, jm)
-        k4 = rhs(x + dt * k3, j1)
-        return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), x
+        stages = jax.tree_util.tree_map(lambda a, m, b: jnp.stack([a, m, m, b]), j0, jm, j1)
+        return rk4_stages(rhs, x, dt, stages)[0], x
 
     at_steps = (value[::2], rate[::2], accel[::2])  # f64[n + 1, 2] each
     mids = (value[1::2], rate[1::2], accel[1::2])  # f64[n, 2]

@@ -21,13 +21,14 @@ references, and differentiate with ``jax.grad``.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from .. import control, model
 from ..model import Array, Params
+from ._rk4 import rk4_stages, rk4_step
 
 DEFAULT_DT = 1e-4
 """Default integration and control step [s] (10 kHz)."""
@@ -52,15 +53,6 @@ class Rollout(NamedTuple):
     qd: Array
     u: Array
     u_law: Array | None = None
-
-
-def rk4_step(f: Callable[[Array], Array], x: Array, dt: float) -> Array:
-    """One classical Runge–Kutta step of ``ẋ = f(x)``."""
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def plant_rhs(p: Params, x: Array, u: Array) -> Array:
@@ -137,20 +129,15 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
         qdd, w = control.closed_loop_acceleration(p, gains, x[:3], x[3:], r, saturation)
         return jnp.concatenate([x[3:], qdd]), w
 
-    def f(x, r):
-        return rhs(x, r)[0]
-
     def step(x, rs):
         r0, r1 = control.Reference(*rs[0]), control.Reference(*rs[1])
-        k1, w0 = rhs(x, r0)
-        u0 = clip(w0)
         if sample_hold:
+            w0 = rhs(x, r0)[1]
+            u0 = clip(w0)
             return plant_step(p, x, u0, dt), (x, u0, w0)
         rm = hermite_midpoint(r0, r1, dt)
-        k2 = f(x + 0.5 * dt * k1, rm)
-        k3 = f(x + 0.5 * dt * k2, rm)
-        k4 = f(x + dt * k3, r1)
-        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4), (x, u0, w0)
+        x_next, w0 = rk4_stages(rhs, x, dt, jax.tree_util.tree_map(lambda a, m, b: jnp.stack([a, m, m, b]), r0, rm, r1))
+        return x_next, (x, clip(w0), w0)
 
     ref = control.Reference(*ref)
     pairs = (tuple(a[:-1] for a in ref), tuple(a[1:] for a in ref))

@@ -320,12 +320,7 @@ def samples(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, xs: Arra
 def _stage_step(p: Params, x: Array, us: Array, dt: Array) -> Array:
     """One RK4 step of eq. (1) from ``x = [q, q̇]`` (f64[6]) with its stage inputs given: ``us`` f64[3, 2]
     holds u at the step's start, middle (stages 2 and 3) and end, where ``segment``'s step evaluates it."""
-    f = simulate.plant_rhs
-    k1 = f(p, x, us[0])
-    k2 = f(p, x + 0.5 * dt * k1, us[1])
-    k3 = f(p, x + 0.5 * dt * k2, us[1])
-    k4 = f(p, x + dt * k3, us[2])
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return simulate.rk4_stages(lambda xx, u: (simulate.plant_rhs(p, xx, u), ()), x, dt, us[jnp.array([0, 1, 1, 2])])[0]
 
 
 SENSITIVITY_UNROLL = 1
