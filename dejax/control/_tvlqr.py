@@ -229,7 +229,7 @@ def zoh_linearization(p: Params, x: Array, u: Array, period: float, n_sub: int) 
 
 
 def reference_at_rate(plan: PlanSamples, rate_hz: float, hold_s: float = 0.0) -> tuple[Array, Array, Array]:
-    """The plan at the control instants: ``(t f64[N], x_ref f64[N, 6], u_ff f64[N, 2])``.
+    """The plan at the control instants: ``(t f64[N], x_ref f64[N, 6], u_ff f64[N, 2])``, NumPy arrays.
 
     ``u_ff[k]`` is the mean of the plan's inputs over the period (the plan holds ``u[j]`` over its
     own steps), so a 10 kHz plan's impulse over each period is kept. ``hold_s`` [s] appends
@@ -241,13 +241,14 @@ def reference_at_rate(plan: PlanSamples, rate_hz: float, hold_s: float = 0.0) ->
     stride, n = control_grid(plan.t, rate_hz)
     if not hold_s >= 0:
         raise RateError(f"hold time {hold_s!r} s must be >= 0")
-    x = jnp.concatenate([jnp.asarray(plan.q), jnp.asarray(plan.qd)], axis=1)
+    x = np.concatenate([np.asarray(plan.q), np.asarray(plan.qd)], axis=1)  # host arrays: no device program per shape
+    u = np.asarray(plan.u)
     x_ref = x[: n * stride: stride]
-    u_ff = jnp.asarray(plan.u)[: n * stride].reshape(n, stride, 2).mean(axis=1)
+    u_ff = u[: n * stride].reshape(n, stride, 2).mean(axis=1)
     n_hold = round(hold_s * rate_hz)
-    x_ref = jnp.concatenate([x_ref, jnp.repeat(x[-1:], n_hold + 1, axis=0)])
-    u_ff = jnp.concatenate([u_ff, jnp.repeat(jnp.asarray(plan.u)[-1:], n_hold + 1, axis=0)])
-    t = jnp.arange(x_ref.shape[0]) / rate_hz
+    x_ref = np.concatenate([x_ref, np.repeat(x[-1:], n_hold + 1, axis=0)])
+    u_ff = np.concatenate([u_ff, np.repeat(u[-1:], n_hold + 1, axis=0)])
+    t = np.arange(x_ref.shape[0]) / rate_hz
     return t, x_ref, u_ff
 
 

@@ -64,7 +64,7 @@ def _write_result(f, params: Params, result, method: str) -> None:
     g = f.create_group("planned")
     g["q"], g["qd"], g["qdd"] = np.asarray(pl.q), np.asarray(pl.qd), np.asarray(pl.qdd)
     g["z"], g["u"] = np.asarray(pl.z), np.asarray(pl.u)
-    g["voltage"] = np.asarray(voltage_from_input(params, pl.u))
+    g["voltage"] = voltage_from_input(params, np.asarray(pl.u))
     path_info = _write_path(g, result.parametrization, result.path)
     c = f.create_group("closed_loop")
     c["q"], c["u"] = np.asarray(cl.q), np.asarray(cl.u)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._params import EPS0, SIDES, Array, Params  # noqa: F401
 
@@ -265,5 +266,7 @@ def voltage_from_input(p: Params, u: Array) -> Array:
     A feasible input (``u ≥ 0``) gives the voltage to apply. A negative input
     cannot be produced by a DEA; it maps to a *negative* number so that an
     infeasible plan stays visible rather than being silently clipped to 0 V.
+    A NumPy ``u`` gives a NumPy result (no device program is compiled for it).
     """
-    return jnp.sign(u) * jnp.sqrt(jnp.abs(u) / p.gamma)
+    xp = np if isinstance(u, np.ndarray) else jnp
+    return xp.sign(u) * xp.sqrt(xp.abs(u) / p.gamma)

@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import control, model
 from ..control._tvlqr import (
@@ -176,16 +177,21 @@ def pfl_reference(params: Params, plan: PlanSamples, rate_hz: float, hold_s: flo
     """
     _, x_ref, _ = reference_at_rate(plan, rate_hz, hold_s)
     stride = round(1.0 / (rate_hz * float(plan.t[1] - plan.t[0])))
-    qdd = jnp.asarray(plan.qdd)[::stride]
-    qdd = jnp.concatenate([qdd, jnp.zeros((x_ref.shape[0] - qdd.shape[0], 3))])[: x_ref.shape[0]]
+    qdd = np.asarray(plan.qdd)[::stride]
+    qdd = np.concatenate([qdd, np.zeros((x_ref.shape[0] - qdd.shape[0], 3))])[: x_ref.shape[0]]
+    return control.Reference(*_actuated_reference(params, x_ref, qdd))
 
+
+@jax.jit
+def _actuated_reference(params: Params, x: Array, qdd: Array) -> tuple[Array, Array, Array]:
+    """``(za*, ża*, z̈a*)`` f64[N, 2] each of the states ``x`` f64[N, 6] and accelerations ``qdd`` f64[N, 3]
+    (one program per shape)."""
     def one(q, qd, a):
         J = model.actuation_jacobian(params, q)
         zd, jd = jax.jvp(lambda qq: model.actuation_jacobian(params, qq) @ qd, (q,), (qd,))
         return model.actuator_lengths(params, q), zd, J @ a + jd
 
-    za, zd, zdd = jax.vmap(one)(x_ref[:, :3], x_ref[:, 3:], qdd)
-    return control.Reference(za, zd, zdd)
+    return jax.vmap(one)(x[:, :3], x[:, 3:], qdd)
 
 
 def sampled_pfl(params: Params, plan: PlanSamples, *, rate_hz: float = 1000.0, gains: control.Gains | None = None,

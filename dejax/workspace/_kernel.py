@@ -289,7 +289,7 @@ def evaluate_lines(p: Params, lattice: Lattice, nodes: np.ndarray, level: int, p
                       infeasible=int((r.valid & conv & ~u_ok).sum()), feasible=int(keep.sum()))
         k = np.nonzero(keep)[0]
         rows = dict(
-            q=r.q[k], z=r.z[k], u=r.u[k], voltage=np.asarray(model.voltage_from_input(p, r.u[k])),
+            q=r.q[k], z=r.z[k], u=r.u[k], voltage=model.voltage_from_input(p, np.asarray(r.u[k])),
             stable=r.eig[k, 0] > 0.0, stiffness_eigenvalues=r.eig[k], residual=r.residual[k],
             grid_index=np.stack([nodes[li[k], 0], nodes[li[k], 1], ai[k]], axis=-1).astype(np.int64),
             level=np.full(k.size, level, dtype=np.int8),

@@ -146,6 +146,10 @@ def alpha_reference(task: Task, t: Array) -> Array:
     return sinusoid(task.amp, task.freq, task.center)(t)
 
 
+_static_input = jax.jit(model.static_input)
+"""``model.static_input`` as one program (called on the host, it would compile each of its operations)."""
+
+
 def make_task(p: Params, q_start: Array, q_end: Array, duration: float) -> Task:
     """A ``Task`` between two equilibria (their static inputs must lie in U).
 
@@ -156,12 +160,16 @@ def make_task(p: Params, q_start: Array, q_end: Array, duration: float) -> Task:
         raise PlanningError(f"duration={duration!r} must be > 0 s")
     us = []
     for name, q in (("start", q_start), ("end", q_end)):
-        u = np.asarray(model.static_input(p, jnp.asarray(q)))
+        u = np.asarray(_static_input(p, np.asarray(q, float)))
         if not ((u >= -FEASIBILITY_TOL * p.u_max).all() and (u <= p.u_max * (1 + 1e-9)).all()):
             raise PlanningError(f"the {name} pose's static input {u.tolist()} N is outside "
                                          f"U = [0, {p.u_max:.4f}] N")
         us.append(jnp.asarray(np.clip(u, 0.0, p.u_max)))
     return Task(jnp.asarray(q_start, float), jnp.asarray(q_end, float), us[0], us[1], jnp.asarray(float(duration)))
+
+
+_centre_tangent = jax.jit(jax.jacfwd(pinned_centre, argnums=2))
+"""``d pinned_centre / dx`` at a station, f64[3], as one program."""
 
 
 def make_sine_task(p: Params, q_start: Array, qd_start: Array, amp: float, freq: float, duration: float) -> Task:
@@ -189,7 +197,7 @@ def sine_task(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.ndarr
         PlanningError: for bad arguments (as ``band_task``), or a band with no α slope there.
     """
     spec = band_task(p, ws_q, ws_u, ws_stable, "sine", amp, freq, duration, center)
-    tangent = np.asarray(jax.jacfwd(lambda x: pinned_centre(spec.band, spec.pins, x))(spec.x0))
+    tangent = np.asarray(_centre_tangent(spec.band, spec.pins, spec.x0))
     if abs(tangent[2]) < 1e-9:
         raise PlanningError("the band has no alpha slope at the sine's start pose")
     qd0 = tangent * (2.0 * np.pi * freq * amp) / tangent[2]
