@@ -345,7 +345,7 @@ def rollout_sensitivity(p: Params, task: Task, theta: Array, cfg: InputSpaceConf
     columns of S, instead of pushing 2K tangents through the model as forward mode does. The result
     is forward mode's Jacobian of the same discrete rollout, to round-off; the samples' times and
     states are ``rollout``'s to round-off (the stage times and step of ``segment``'s
-    ``simulate.rk4_step``, whose formula ``_stage_step`` repeats with the stage inputs as arguments).
+    ``simulate.rk4_step``, which ``_stage_step`` takes with the stage inputs as arguments).
 
     Returns:
         ``(rollout, S)``: the ``simulate.Rollout`` on ``steps + 1`` samples, and S f64[steps + 1, 6, 2, K].
