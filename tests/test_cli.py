@@ -1,6 +1,7 @@
 """The command line: help, version, user errors (exit 2, one line, no partial file)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -110,10 +111,15 @@ def test_the_console_script_keeps_its_output_exit_code_and_exit_handlers(tmp_pat
     assert r.returncode == 2 and r.stderr.startswith("dejax: error:") and marker.read_text() == "ran"
 
 
-def test_a_closed_standard_output_ends_with_141_and_no_traceback(tmp_path):
+@pytest.mark.parametrize("unbuffered", [False, True])
+def test_a_closed_standard_output_ends_with_141_and_no_traceback(tmp_path, unbuffered):
+    # Buffered, the summary meets the closed pipe in run()'s flush; unbuffered, in main()'s print.
     out = tmp_path / "w.h5"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    if unbuffered:
+        env["PYTHONUNBUFFERED"] = "1"
     proc = subprocess.Popen([sys.executable, "-m", "dejax", "workspace", "--out", str(out), "--grid", "10", "10", "10"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     proc.stdout.close()  # the reader goes away before the summary is printed (``dejax ... | head -0``)
     err = proc.stderr.read().decode()
     assert proc.wait() == 141, err

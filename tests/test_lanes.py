@@ -208,3 +208,24 @@ def test_a_stacked_batch_and_its_taken_tasks_compile_once():
     assert f._cache_size() == 1
     f(jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items))  # what stacking with jnp.stack gave
     assert f._cache_size() == 2
+
+
+def test_shutdown_waits_for_running_calls_and_cancels_queued_ones():
+    import threading
+    import time
+
+    pool = _lanes._pool(1)
+    started, done = threading.Event(), []
+
+    def slow():
+        started.set()
+        time.sleep(0.2)
+        done.append(1)
+
+    running, queued = pool.submit(slow), pool.submit(slow)
+    started.wait(5.0)
+    _lanes.shutdown()
+    assert running.done() and done == [1]  # waited for the running call
+    assert queued.cancelled()  # and dropped the queued one
+    assert _lanes._pool(1) is not pool  # a later call gets a new pool
+    _lanes.shutdown()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import os
+import threading
 from typing import Callable, Iterator
 
 import jax
@@ -55,9 +56,31 @@ def workers() -> int:
     return max(1, min(cores, MAX_WORKERS))
 
 
-@functools.cache
+_POOLS: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
 def _pool(n: int) -> concurrent.futures.ThreadPoolExecutor:
-    return concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="dejax-lanes")
+    """The process's pool of ``n`` worker threads (made on first use)."""
+    with _POOLS_LOCK:
+        pool = _POOLS.get(n)
+        if pool is None:
+            pool = _POOLS[n] = concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="dejax-lanes")
+        return pool
+
+
+def shutdown() -> None:
+    """Cancel the worker pools' queued calls and wait for their running ones (idempotent).
+
+    A later call of the lanes starts new pools. ``dejax.cli.run`` calls this before it ends the
+    process, so that no worker is still computing when JAX's exit handlers tear down its backend
+    (after Ctrl-C or an error in one chunk, the main thread returns while workers may still run).
+    """
+    with _POOLS_LOCK:
+        pools = list(_POOLS.values())
+        _POOLS.clear()
+    for pool in pools:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def bucket(k: int, b: int) -> int:

@@ -76,29 +76,37 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dejax: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # stdout closed by its reader (``dejax ... | head``): the files are written
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+    except BrokenPipeError:  # stdout closed by its reader (``dejax ... | head -0``): the files are written
         return 141
 
 
 def run() -> None:
     """The ``dejax`` console script (and ``python -m dejax``): ``main`` on ``sys.argv``, then exit with its code.
 
-    Once the command has returned, its work is done and its files are written and closed (its
-    worker pool, ``dejax._optimise.lanes``, is idle). The process then runs the exit handlers
-    (``atexit``: JAX's clean-up, logging, h5py), flushes the standard streams and ends with
-    ``os._exit``, skipping the interpreter's teardown of every loaded module and compiled
-    program, which writes nothing and is slow with JAX loaded. An exception that ``main`` does
-    not handle ends the process the normal way, with its traceback.
+    Once the command has returned, its files are written and closed. The process then waits for
+    the worker pool's running calls (``dejax._optimise.lanes.shutdown``: after Ctrl-C or an error
+    some may still run), runs the exit handlers (``atexit``: JAX's clean-up, logging, h5py),
+    flushes the standard streams and ends with ``os._exit``, skipping the interpreter's teardown
+    of every loaded module and compiled program, which writes nothing. A standard output closed
+    by its reader ends with exit code 141 (the summary is lost, the files are written). An
+    exception that ``main`` does not handle ends the process the normal way, with its traceback.
     """
     rc = main()
+    from .._optimise import lanes
+
+    lanes.shutdown()
     atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe or stream: nothing more can be written to it
-            pass
-    os._exit(rc)
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        rc = rc or 141
+    except (OSError, ValueError):  # a stream closed otherwise: nothing more can be written to it
+        pass
+    try:
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+    os._exit(int(rc))
 
 
 __all__ = ["UserError", "build_parser", "main", "run"]

@@ -266,7 +266,7 @@ def voltage_from_input(p: Params, u: Array) -> Array:
     A feasible input (``u ≥ 0``) gives the voltage to apply. A negative input
     cannot be produced by a DEA; it maps to a *negative* number so that an
     infeasible plan stays visible rather than being silently clipped to 0 V.
-    A NumPy ``u`` gives a NumPy result (no device program is compiled for it).
+    A NumPy ``u`` with concrete parameters gives a NumPy result (no device program is compiled).
     """
-    xp = np if isinstance(u, np.ndarray) else jnp
+    xp = np if isinstance(u, np.ndarray) and isinstance(p.gamma, (float, int, np.ndarray, np.generic)) else jnp
     return xp.sign(u) * xp.sqrt(xp.abs(u) / p.gamma)

@@ -130,8 +130,8 @@ def plan_zero_dynamics_jet(p: Params, slave: int, jet: Jet, x0: float, duration:
     """
     n, dt = _rk4_grid(duration, dt, steps)
     # The jet depends on t only: it is evaluated once, vmapped over the 2n + 1 times RK4 needs
-    # (the steps and their midpoints), outside the sequential scan, where it would be traced five
-    # times per step (four stages and the sampling); see docs/benchmarks.md.
+    # (the steps and their midpoints), outside the sequential scan, where it would be evaluated at
+    # every stage and sample; see docs/benchmarks.md.
     return _plan_zero_dynamics_sampled(p, slave, jax.vmap(jet)(_half_step_times(n, dt)), x0, n, dt, xd0)
 
 

@@ -4,8 +4,9 @@ Every fixed-step integrator of dejax (the plant's rollouts, the PFL closed loop,
 dynamics of a band plan, the input-space planner's rollouts and the sampled-data loop) takes its
 steps here. Written out, a step holds four copies of the right-hand side, and the model's right-
 hand side is large (the mass matrix, the DEA forces and their Jacobians); as a ``lax.scan`` over
-the four stages a compiled program holds it once, so programs compile and load several times
-faster, and run no slower. The arithmetic is the written-out formula's, in its order.
+the four stages a compiled program holds it once, so it is smaller and compiles and loads faster
+(``docs/benchmarks.md``). The products and the order of the sum are the written-out formula's;
+results agree with it to round-off (XLA may fuse the two forms differently).
 """
 
 from __future__ import annotations
@@ -24,12 +25,14 @@ RK4_WEIGHTS = (1.0, 2.0, 2.0, 1.0)
 """The stages' weights, times 6 (classical RK4)."""
 
 
-def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt, stage_args: Any = None) -> tuple[Array, Any]:
+def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt,
+               stage_args: Any = None) -> tuple[Array, Any]:
     """One classical RK4 step of ``ẋ = f(x, a)``, the four stages a rolled loop.
 
     Stage ``i`` evaluates ``k_i = f(x + (c_i·dt)·k_{i-1}, a_i)`` with ``c = RK4_NODES`` (stage 1
     at ``x`` itself), and the step returns ``x + dt/6·(k1 + 2 k2 + 2 k3 + k4)``, summed in that
-    order: the written-out step's arithmetic.
+    order: the written-out step's arithmetic, to round-off. The stage times, weights and carries
+    take ``x``'s floating dtype (float32 stays float32).
 
     Args:
         f: ``(x, a) -> (ẋ, aux)``: the state's rate, an array shaped like ``x``, and any pytree of
@@ -42,12 +45,14 @@ def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt, stage
     Returns:
         ``(x_next, aux)``: the state after the step, and ``aux`` of stage 1 (``f`` at ``x``).
     """
+    x = jnp.asarray(x)
     tree = jax.tree_util
     first = None if stage_args is None else tree.tree_map(lambda a: a[0], stage_args)
     aux_shape = jax.eval_shape(lambda: f(x, first)[1])
     aux0 = tree.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), aux_shape)
-    nodes = jnp.asarray(RK4_NODES)
-    weights = jnp.asarray(RK4_WEIGHTS)
+    dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.result_type(float)
+    nodes = jnp.asarray(RK4_NODES, dtype)
+    weights = jnp.asarray(RK4_WEIGHTS, dtype)
 
     def stage(carry, inp):
         acc, k, aux_first = carry
@@ -56,7 +61,7 @@ def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt, stage
         aux_first = tree.tree_map(lambda new, old: jnp.where(i == 0, new, old), aux, aux_first)
         return (acc + weights[i] * k, k, aux_first), None
 
-    zero = jnp.zeros_like(x)
+    zero = jnp.zeros(jnp.shape(x), dtype)
     (acc, _, aux), _ = jax.lax.scan(stage, (zero, zero, aux0), (jnp.arange(4), stage_args))
     return x + dt / 6.0 * acc, aux
 
