@@ -126,7 +126,9 @@ def task_planner(p: Params, ws_q: np.ndarray, ws_u: np.ndarray, ws_stable: np.nd
     if parametrization == "band":
         spec = band_task(p, ws_q, ws_u, ws_stable, profile, a, b, duration, center)
         steps = int(round(duration / dt))
-        return (lambda h: band_attempt(p, spec, h, steps)), spec.band
+        # The task's parameters and band are constants of its program (``band_attempt`` takes them as
+        # arguments, one program for all tasks), which XLA folds: each attempt runs several times faster.
+        return jit_attempt(p, lambda h: plan_spec(p, spec, hump_fn(h, spec.duration), steps=steps)), spec.band
     if profile == "quintic":
         q_start = equilibrium_at(p, ws_q, ws_stable, a)
         q_end = equilibrium_at(p, ws_q, ws_stable, b)
