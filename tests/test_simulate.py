@@ -120,19 +120,19 @@ def test_the_rolled_rk4_step_is_the_written_out_formula(params):
 
 
 def test_rk4_stages_passes_each_stage_its_argument_and_returns_the_first_stage_aux():
-    # With ẋ = g(t), the stage arguments the times t, t + dt/2, t + dt/2, t + dt, RK4 is Simpson's rule.
+    # With ẋ = g(t), the stage arguments the step's times t, t + dt/2, t + dt, RK4 is Simpson's rule.
     t0, dt = 0.3, 0.2
 
     def f(x, t):
         return jnp.cos(3.0 * t) * jnp.ones_like(x), jnp.array([t, 2.0 * t])
 
-    ts = t0 + dt * jnp.asarray(simulate.RK4_NODES)
+    ts = t0 + dt * jnp.array([0.0, 0.5, 1.0])
     x1, aux = simulate.rk4_stages(f, jnp.zeros(2), dt, ts)
     simpson = dt / 6.0 * (np.cos(3 * t0) + 4 * np.cos(3 * (t0 + dt / 2)) + np.cos(3 * (t0 + dt)))
     np.testing.assert_allclose(np.asarray(x1), simpson, rtol=0, atol=1e-16)
     np.testing.assert_array_equal(np.asarray(aux), [t0, 2 * t0])  # stage 1's, not stage 4's
-    g = jax.grad(lambda d: simulate.rk4_stages(f, jnp.zeros(2), d, t0 + d * jnp.asarray(simulate.RK4_NODES))[0][0])(dt)
+    g = jax.grad(lambda d: simulate.rk4_stages(f, jnp.zeros(2), d, t0 + d * jnp.array([0.0, 0.5, 1.0]))[0][0])(dt)
     eps = 1e-6
-    fd = (simulate.rk4_stages(f, jnp.zeros(2), dt + eps, t0 + (dt + eps) * jnp.asarray(simulate.RK4_NODES))[0][0]
-          - simulate.rk4_stages(f, jnp.zeros(2), dt - eps, t0 + (dt - eps) * jnp.asarray(simulate.RK4_NODES))[0][0]) / (2 * eps)
+    fd = (simulate.rk4_stages(f, jnp.zeros(2), dt + eps, t0 + (dt + eps) * jnp.array([0.0, 0.5, 1.0]))[0][0]
+          - simulate.rk4_stages(f, jnp.zeros(2), dt - eps, t0 + (dt - eps) * jnp.array([0.0, 0.5, 1.0]))[0][0]) / (2 * eps)
     assert abs(float(g) - float(fd)) <= 1e-8 * abs(float(fd))  # differentiable through the rolled loop

@@ -152,8 +152,7 @@ def _plan_zero_dynamics_sampled(p: Params, slave: int, samples: tuple[Array, Arr
 
     def step(x, js):
         j0, jm, j1 = js  # the jet at t, t + dt/2 and t + dt
-        stages = jax.tree_util.tree_map(lambda a, m, b: jnp.stack([a, m, m, b]), j0, jm, j1)
-        return rk4_stages(rhs, x, dt, stages)[0], x
+        return rk4_stages(rhs, x, dt, jax.tree_util.tree_map(lambda *s: jnp.stack(s), j0, jm, j1))[0], x
 
     at_steps = (value[::2], rate[::2], accel[::2])  # f64[n + 1, 2] each
     mids = (value[1::2], rate[1::2], accel[1::2])  # f64[n, 2]

@@ -24,6 +24,9 @@ RK4_NODES = (0.0, 0.5, 0.5, 1.0)
 RK4_WEIGHTS = (1.0, 2.0, 2.0, 1.0)
 """The stages' weights, times 6 (classical RK4)."""
 
+RK4_SAMPLES = (0, 1, 1, 2)
+"""The sample of a step (0 its start, 1 its middle, 2 its end) each stage is evaluated at."""
+
 
 def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt,
                stage_args: Any = None) -> tuple[Array, Any]:
@@ -39,8 +42,9 @@ def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt,
             arrays beside it (``()`` for none).
         x: the state, an array.
         dt: the step (a float or a traced scalar).
-        stage_args: a pytree whose leaves have a leading axis of 4 (stage ``i`` gets ``a[i]``), or
-            None (``f`` gets None at every stage).
+        stage_args: a pytree of ``f``'s argument at the step's start, middle and end (leaves with a
+            leading axis of 3; stage ``i`` gets sample ``RK4_SAMPLES[i]``), or None (``f`` gets None
+            at every stage).
 
     Returns:
         ``(x_next, aux)``: the state after the step, and ``aux`` of stage 1 (``f`` at ``x``).
@@ -48,6 +52,8 @@ def rk4_stages(f: Callable[[Array, Any], tuple[Array, Any]], x: Array, dt,
     x = jnp.asarray(x)
     tree = jax.tree_util
     first = None if stage_args is None else tree.tree_map(lambda a: a[0], stage_args)
+    if stage_args is not None:
+        stage_args = tree.tree_map(lambda a: jnp.asarray(a)[jnp.asarray(RK4_SAMPLES)], stage_args)
     aux_shape = jax.eval_shape(lambda: f(x, first)[1])
     aux0 = tree.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), aux_shape)
     dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.result_type(float)

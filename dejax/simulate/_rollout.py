@@ -136,7 +136,7 @@ def closed_loop(p: Params, gains: control.Gains, q0: Array, qd0: Array,
             u0 = clip(w0)
             return plant_step(p, x, u0, dt), (x, u0, w0)
         rm = hermite_midpoint(r0, r1, dt)
-        x_next, w0 = rk4_stages(rhs, x, dt, jax.tree_util.tree_map(lambda a, m, b: jnp.stack([a, m, m, b]), r0, rm, r1))
+        x_next, w0 = rk4_stages(rhs, x, dt, jax.tree_util.tree_map(lambda *s: jnp.stack(s), r0, rm, r1))
         return x_next, (x, clip(w0), w0)
 
     ref = control.Reference(*ref)

@@ -328,7 +328,7 @@ def samples(p: Params, task: Task, theta: Array, cfg: InputSpaceConfig, xs: Arra
 def _stage_step(p: Params, x: Array, us: Array, dt: Array) -> Array:
     """One RK4 step of eq. (1) from ``x = [q, q̇]`` (f64[6]) with its stage inputs given: ``us`` f64[3, 2]
     holds u at the step's start, middle (stages 2 and 3) and end, where ``segment``'s step evaluates it."""
-    return simulate.rk4_stages(lambda xx, u: (simulate.plant_rhs(p, xx, u), ()), x, dt, us[jnp.array([0, 1, 1, 2])])[0]
+    return simulate.rk4_stages(lambda xx, u: (simulate.plant_rhs(p, xx, u), ()), x, dt, us)[0]
 
 
 SENSITIVITY_UNROLL = 1
