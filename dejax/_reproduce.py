@@ -10,6 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import io, plots
+from ._progress import Progress
 from ._summary import SUMMARY_HEADER, counts_line, input_space_note, summary_row
 from .model import Params
 from .planning import PlanResult, Quintic, Sine
@@ -61,19 +62,54 @@ def _robustness_table(p: Params, results: list, samples: int, quiet: bool, out: 
     lines = [f"Executed as a lab would (robustness.DEFAULT_SETTING: a 1 kHz digital controller, measurement "
              f"noise, +-2 % stiffness, +-5 % mass and inertia, damping x0.5..2; {samples} Monte-Carlo samples):",
              f"  {'case':44s} {'plan':>6s} {'PFL':>7s} {'TVLQR':>7s}"]
+    cases = []
     for label, par, r in results:
-        crossing = label.startswith("Fig.")
-        if par != ("input" if crossing else "band"):
+        if par != ("input" if label.startswith("Fig.") else "band"):
             continue
         pl = r.plan
         plan = control.PlanSamples(pl.t, pl.q, pl.qd, pl.qdd, pl.u)
         sched = robustness.design_for_task(p, plan, r.task_record())  # one design for both controllers' loops
+        cases.append((label, par, r, plan, sched))
+    length = max((c[-1].t.shape[0] for c in cases), default=0)  # one program per controller for every case
+    for label, par, r, plan, sched in cases:
         rates = [robustness.robustness(p, plan, r.task_record(), samples=samples, controller=c, schedule=sched,
-                                       parametrization=r.planner).success_rate for c in ("pfl", "tvlqr")]
+                                       parametrization=r.planner, length=length).success_rate
+                 for c in ("pfl", "tvlqr")]
         lines.append(f"  {label:44s} {par:>6s} {rates[0]:>7.1%} {rates[1]:>7.1%}")
     lines.append(f"  A plan re-tuned for the perturbed robots: dejax robustness {out / 'fig5_input.h5'} --tune "
                  "--out R.h5 (docs/execution.md)")
     return lines
+
+
+def _planned(p: Params, ws, quiet: bool):
+    """``(label, parametrization, stem, PlanResult)`` of every planning case, in ``CASES`` order.
+
+    The cases are independent, so on the CPU they are planned ``lanes.workers()`` at a time (one
+    core each: a retry attempt or a Levenberg–Marquardt step is a sequential scan), while the
+    caller writes and plots the finished ones in order. Each plan is the one it would be alone.
+    """
+    from ._optimise import lanes
+
+    jobs = [(label, par, stem, task) for label, task, stem in CASES
+            for par in ("band", "paper") + (("input",) if stem in ("fig4", "fig5") else ())]
+
+    def one(job):
+        label, par, stem, task = job
+        r = plan(p, ws, task, method="gradient" if par == "input" else "random", parametrization=par,
+                 max_iter=None if par == "input" else REPRODUCE_MAX_ITER, quiet=True)
+        return label, par, stem, r
+
+    bar = Progress(len(jobs), "Algorithm 2", " plans", quiet=quiet)
+    n = lanes.workers()
+    futures = [lanes.pool(n, "cases").submit(one, job) for job in jobs] if n > 1 else None
+    try:
+        for k, job in enumerate(jobs):
+            yield futures[k].result() if futures else one(job)
+            bar.update(1.0)
+    finally:
+        for f in futures or ():
+            f.cancel()
+        bar.close()
 
 
 def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True,
@@ -124,19 +160,14 @@ def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True,
              f"unstable; all stable where |alpha| >= 5 deg: {bool(st[abs(deg) >= 5].all())}",
              f"  wrote {ws_path} and {fig}"]
     results, rows = [], []
-    for label, task, stem in CASES:
-        crossing = stem in ("fig4", "fig5")
-        for par in ("band", "paper") + (("input",) if crossing else ()):
-            method = "gradient" if par == "input" else "random"
-            r = plan(p, ws, task, method=method, parametrization=par,
-                     max_iter=None if par == "input" else REPRODUCE_MAX_ITER, quiet=quiet)
-            r.save(out / f"{stem}_{par}.h5")
-            plots.plot_trajectory(r.details, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
-            if r.history is not None:
-                plots.plot_refine_history(r.history, out / f"{stem}_{par}_loss.png",
-                                          title=f"{label}: input space, Adam then Levenberg-Marquardt")
-            rows.append(summary_row(f"{label} [{par}]", r))
-            results.append((label, par, r))
+    for label, par, stem, r in _planned(p, ws, quiet):
+        r.save(out / f"{stem}_{par}.h5")
+        plots.plot_trajectory(r.details, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
+        if r.history is not None:
+            plots.plot_refine_history(r.history, out / f"{stem}_{par}_loss.png",
+                                      title=f"{label}: input space, Adam then Levenberg-Marquardt")
+        rows.append(summary_row(f"{label} [{par}]", r))
+        results.append((label, par, r))
     lines += [f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "
               "tracked by PFL (KP=100, KD=10). 'band' plans qy and alpha along the band's exact centreline; "
               "'paper' fits qy = P10(alpha) and is shown for comparison:", SUMMARY_HEADER, *rows,

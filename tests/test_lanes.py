@@ -214,7 +214,7 @@ def test_shutdown_waits_for_running_calls_and_cancels_queued_ones():
     import threading
     import time
 
-    pool = _lanes._pool(1)
+    pool = _lanes.pool(1)
     started, done = threading.Event(), []
 
     def slow():
@@ -227,5 +227,5 @@ def test_shutdown_waits_for_running_calls_and_cancels_queued_ones():
     _lanes.shutdown()
     assert running.done() and done == [1]  # waited for the running call
     assert queued.cancelled()  # and dropped the queued one
-    assert _lanes._pool(1) is not pool  # a later call gets a new pool
+    assert _lanes.pool(1) is not pool  # a later call gets a new pool
     _lanes.shutdown()

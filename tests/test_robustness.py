@@ -57,6 +57,39 @@ def test_a_given_schedule_is_used_as_it_is_and_checked():
         rb.robustness(P, plan, TASK, samples=2, setting=SMALL.replace(hold_s=0.1), schedule=S, controller="pfl")
 
 
+def test_a_longer_run_is_the_plans_own_run_to_round_off():
+    # length > N holds the schedule and the controller at their last sample past N and returns the
+    # first N instants: the loop is causal and the noise of instant k does not depend on the length,
+    # so each controller's rollouts and verdicts are the plan's own (to 1e-12 of the state).
+    plan = make_plan()
+    n = rb.design_for_task(P, plan, TASK, setting=SMALL).t.shape[0]
+    for c in ("tvlqr", "pfl"):
+        a = rb.robustness(P, plan, TASK, samples=3, setting=SMALL, controller=c, seed=2)
+        b = rb.robustness(P, plan, TASK, samples=3, setting=SMALL, controller=c, seed=2, length=n + 37)
+        assert a.alpha.shape == b.alpha.shape == (3, n)
+        np.testing.assert_allclose(b.alpha, a.alpha, rtol=0, atol=1e-12)
+        assert np.array_equal(a.success, b.success)
+        for k in a.errors:
+            np.testing.assert_allclose(b.errors[k], a.errors[k], rtol=1e-9, atol=1e-15)
+    with pytest.raises(rb.GoalError, match=f"length = {n - 1} must be an integer >= the schedule's {n}"):
+        rb.robustness(P, plan, TASK, samples=2, setting=SMALL, length=n - 1)
+
+
+def test_runs_of_different_plans_and_starts_share_one_program():
+    # The rest flag is an argument and the length is the caller's: two plans of different lengths,
+    # one from rest and one from its plan's state (a sine), run in one compiled program.
+    from dejax.robustness import _montecarlo as mc
+
+    mc._EXECUTE.clear()
+    short, long = make_plan(hold=0.03), make_plan()
+    sine = {"profile": "sine", "a": 1.0, "b": 2.0, "center_deg": -23.0, "duration_s": 0.15}
+    n = rb.design_for_task(P, long, TASK, setting=SMALL).t.shape[0]
+    for plan, task in ((short, TASK), (long, sine)):
+        rb.robustness(P, plan, task, samples=2, setting=SMALL, controller="tvlqr", length=n)
+    (program,) = mc._EXECUTE._items.values()
+    assert len(program._calls) == 1  # one signature: one program
+
+
 def test_mismatch_specs():
     assert rb.parse_mismatch(["E_beam=±5", "m=3%", "Jp=+2"]) == (("E_beam", 0.05), ("m", 0.03), ("Jp", 0.02))
     for bad, msg in ((["Foo=3"], "unknown"), (["E_beam"], "FIELD=±PCT"), (["m=150"], "must be in"),

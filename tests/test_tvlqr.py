@@ -34,6 +34,24 @@ def test_zoh_linearization_matches_finite_differences():
     assert np.max(np.abs(jac - fd) / scale) < 1e-6
 
 
+def test_the_schedule_is_linearised_in_blocks_of_one_program():
+    # A plan of 301 control instants (two blocks of LINEARIZE_BLOCK = 256, the second padded) gets
+    # the linearisation of each of its own samples, and the second plan length reuses the program.
+    plan = make_plan(hold=0.2)
+    t, x, u = tv.reference_at_rate(plan, 1000.0)
+    assert x.shape[0] == 301 and 301 % tv.LINEARIZE_BLOCK
+    tv._PROGRAMS.clear()
+    S = tv.design_tvlqr(P, plan, rate_hz=1000.0)
+    whole = jax.jit(jax.vmap(lambda xx, uu: tv.zoh_linearization(P, xx, uu, 1e-3, 10)))(x, u)
+    for got, want in zip((S.x_pred, S.A, S.B), whole):
+        assert got.shape == want.shape
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-13,
+                                   atol=1e-13 * np.abs(np.asarray(want)).max())
+    tv.design_tvlqr(P, make_plan(), rate_hz=1000.0)  # 151 instants
+    (lin,) = [v for k, v in tv._PROGRAMS._items.items() if k[0] == "linearize"]
+    assert len(lin._calls) == 1
+
+
 def _equilibrium_system():
     q = make_plan().q[0]
     x = jnp.concatenate([q, jnp.zeros(3)])

@@ -56,17 +56,22 @@ def workers() -> int:
     return max(1, min(cores, MAX_WORKERS))
 
 
-_POOLS: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
+_POOLS: dict[tuple[str, int], concurrent.futures.ThreadPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 
 
-def _pool(n: int) -> concurrent.futures.ThreadPoolExecutor:
-    """The process's pool of ``n`` worker threads (made on first use)."""
+def pool(n: int, purpose: str = "lanes") -> concurrent.futures.ThreadPoolExecutor:
+    """The process's pool of ``n`` worker threads for ``purpose`` (made on first use; ``shutdown`` ends it).
+
+    A call that runs on one pool's worker must not wait on work queued to the same pool (its
+    workers may all be waiting): work that itself runs lanes uses a pool of another purpose.
+    """
     with _POOLS_LOCK:
-        pool = _POOLS.get(n)
-        if pool is None:
-            pool = _POOLS[n] = concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="dejax-lanes")
-        return pool
+        made = _POOLS.get((purpose, n))
+        if made is None:
+            made = _POOLS[(purpose, n)] = concurrent.futures.ThreadPoolExecutor(
+                n, thread_name_prefix=f"dejax-{purpose}")
+        return made
 
 
 def shutdown() -> None:
@@ -177,7 +182,7 @@ def map_chunks(fn: Callable, ks: np.ndarray, b: int, lanes: int, *per_task):
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(part)], out)
 
     parts = list(chunks(np.arange(len(ks)), b, lanes, n, PAD_LANES if jax.default_backend() == "cpu" else None))
-    outs = list(_pool(n).map(call, parts)) if n > 1 and len(parts) > 1 else [call(c) for c in parts]
+    outs = list(pool(n).map(call, parts)) if n > 1 and len(parts) > 1 else [call(c) for c in parts]
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
 

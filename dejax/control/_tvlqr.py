@@ -340,6 +340,24 @@ def design_tvlqr(params: Params, plan, *, rate_hz: float = 1000.0, hold_s: float
 _PROGRAMS = Programs(maxsize=8)
 """The design's programs per static setting, kept between runs as exported programs."""
 
+LINEARIZE_BLOCK = 256
+"""Plan samples per call of the linearisation program: a plan of any length is linearised in blocks
+of this many samples (the last padded with its final sample), so one compiled program serves every
+plan length."""
+
+
+def _linearize_in_blocks(linearize, p, x_ref, u_ff):
+    """``linearize(p, x_ref, u_ff)`` (a map over the samples) in blocks of ``LINEARIZE_BLOCK``; traced
+    inputs in one call."""
+    if isinstance(x_ref, jax.core.Tracer) or isinstance(u_ff, jax.core.Tracer):
+        return linearize(p, x_ref, u_ff)
+    x, u = np.asarray(x_ref, float), np.asarray(u_ff, float)
+    n, b = x.shape[0], LINEARIZE_BLOCK
+    pad = -n % b
+    x, u = (np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) for a in (x, u))
+    parts = [linearize(p, x[i:i + b], u[i:i + b]) for i in range(0, n + pad, b)]
+    return tuple(np.concatenate([np.asarray(part[j]) for part in parts])[:n] for j in range(3))
+
 
 def _design(p, t, x_ref, u_ff, rate_hz, n_sub, tol, noise_std):
     period = 1.0 / rate_hz
@@ -350,7 +368,7 @@ def _design(p, t, x_ref, u_ff, rate_hz, n_sub, tol, noise_std):
         lambda p, t, x_ref, u_ff, x_pred, A, B, noise_std: _gains(p, t, x_ref, u_ff, x_pred, A, B, rate_hz, tol,
                                                                   noise_std),
         name="tvlqr.gains", static=(rate_hz, tol)))
-    x_pred, A, B = linearize(p, x_ref, u_ff)
+    x_pred, A, B = _linearize_in_blocks(linearize, p, x_ref, u_ff)
     return gains(p, t, x_ref, u_ff, x_pred, A, B, noise_std)
 
 

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import control, model
+from .._optimise import lanes
 from .._optimise.exported import exported
 from .._optimise.programs import Programs
 from ..control._tvlqr import GainSchedule, PlanSamples, Tolerances, design_tvlqr
@@ -195,33 +196,88 @@ def _execute(plants, keys, controller, config, estimator, x0, rest):
 
 
 _EXECUTE = Programs(maxsize=8)
-"""``_execute`` per (the execution config's static settings, rest), kept between runs as exported
-programs (the noise level is an argument)."""
+"""``_execute`` per static setting of the execution config, kept between runs as exported programs
+(the noise level and the rest flag are arguments)."""
+
+
+def _held(tree, n: int, length: int):
+    """``tree`` with every leaf whose leading axis has ``n`` entries extended to ``length`` by repeating
+    its last entry (a schedule or a controller reference held at its final sample); NumPy on the host
+    for concrete leaves."""
+    def extend(a):
+        if getattr(a, "ndim", 0) >= 1 and a.shape[0] == n:
+            if isinstance(a, jax.core.Tracer):
+                return jnp.concatenate([a, jnp.repeat(a[-1:], length - n, axis=0)])
+            a = np.asarray(a)
+            return np.concatenate([a, np.repeat(a[-1:], length - n, axis=0)])
+        return a
+
+    return jax.tree.map(extend, tree) if length > n else tree
+
+
+SPLIT_SAMPLES = 16
+"""On the CPU, a batch of at least this many samples per worker (``lanes.workers()``) is run as that
+many concurrent calls, one per core: one vmapped call runs its scans on one core."""
 
 
 def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfig, schedule: GainSchedule,
-                   rest: bool):
-    """The sampled closed loops of a batch of plants and noise keys, in one jitted, vmapped call.
+                   rest, *, length: int | None = None):
+    """The sampled closed loops of a batch of plants and noise keys, in jitted, vmapped calls.
+
+    On the CPU a batch of at least ``SPLIT_SAMPLES`` per worker is shared out over the workers'
+    cores (``lanes.map_chunks``); each sample's loop is the same whatever batch it runs in.
 
     Args:
         plants: ``Params`` with leaves f64[S]; keys: S ``jax.random`` keys, shape (S, 2) or typed.
-        controller: ``SampledTVLQR`` or ``SampledPFL``; config: the execution.
+        controller: ``SampledTVLQR`` or ``SampledPFL`` on the schedule's N control instants;
+            config: the execution.
         schedule: the gain schedule whose filter estimates the state and whose ``x_ref[0]``,
             ``u_ff[0]`` give the initial state.
-        rest: start at each plant's equilibrium (rest-to-rest) instead of ``x_ref[0]``.
+        rest: start at each plant's equilibrium (rest-to-rest) instead of ``x_ref[0]`` (bool; an
+            argument of the program, not a constant).
+        length: run this many control instants (≥ N) and return the first N: the schedule and
+            the controller are held at their last sample past N. The loop is causal, and the noise
+            of instant k does not depend on the length, so the result is the one of N instants to
+            round-off; calls of different N but one ``length`` share one compiled program.
 
     Returns:
-        ``(q f64[S, N, 3], q̇ f64[S, N, 3], u f64[S, N-1, 2], u_law f64[S, N-1, 2])``.
+        ``(q f64[S, N, 3], q̇ f64[S, N, 3], u f64[S, N-1, 2], u_law f64[S, N-1, 2])`` (NumPy
+        arrays, unless traced).
+
+    Raises:
+        ValueError: ``length`` below N.
     """
-    rest = bool(rest)
+    n = int(schedule.t.shape[0])
+    length = n if length is None else int(length)
+    if length < n:
+        raise ValueError(f"length = {length} is below the schedule's {n} control instants")
     config = dataclasses.replace(config, noise_std=jnp.asarray(config.noise_std, float))  # an argument, not a constant
-    static = (dataclasses.replace(config, noise_std=None), rest)  # the config's static settings
+    static = dataclasses.replace(config, noise_std=None)  # the config's static settings
 
     def build():
-        return exported(lambda pl, ks, ctrl, cfg, sched, x0: _execute(pl, ks, ctrl, cfg, sched, x0, rest),
-                        name="robustness.execute", static=static)
+        return exported(_execute, name="robustness.execute", static=static)
 
-    return _EXECUTE.get(static, build)(plants, keys, controller, config, schedule, schedule.x_ref[0])
+    run = _EXECUTE.get(static, build)
+    ctrl, sched = _held(controller, n, length), _held(schedule, n, length)
+    x0, rest = schedule.x_ref[0], jnp.asarray(rest, bool)
+
+    def call(_, pl, ks):
+        return run(pl, ks, ctrl, config, sched, x0, rest)
+
+    leaves = jax.tree.leaves((plants, keys, controller, schedule))
+    traced = any(isinstance(a, jax.core.Tracer) for a in leaves)
+    S, w = int(keys.shape[0]), lanes.workers()
+    plain_keys = not jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
+    if not traced and plain_keys and w > 1 and S >= SPLIT_SAMPLES * w:
+        out = lanes.map_chunks(call, np.arange(S), S, -(-S // w), plants, keys)
+    else:
+        out = call(None, plants, keys)
+        if not traced:
+            out = tuple(np.asarray(a) for a in out)
+    q, qd, u, w_ = out
+    if length == n:
+        return q, qd, u, w_
+    return q[:, :n], qd[:, :n], u[:, : n - 1], w_[:, : n - 1]
 
 
 def judge(goal: Goal, t, q, qd, u, u_law, u_max: float, hold_s: float) -> tuple:
@@ -329,7 +385,7 @@ def make_controller(kind: str, nominal: Params, plan: PlanSamples, setting: Robu
 def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int = 256, controller: str = "tvlqr",
                setting: RobustnessSetting = DEFAULT_SETTING, seed: int = 0, distribution=None,
                schedule: GainSchedule | None = None, tolerances: Tolerances | None = None,
-               parametrization: str = "input", q_end=None) -> RobustnessResult:
+               parametrization: str = "input", q_end=None, length: int | None = None) -> RobustnessResult:
     """Monte-Carlo robustness of a plan: ``samples`` perturbed, noisy, sampled closed loops.
 
     Args:
@@ -349,13 +405,17 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
         parametrization: the plan's parametrization (``band``, ``paper`` or ``input``; the trajectory
             file's root attribute), for the record: every sine is judged against the request.
         q_end: rest-to-rest target configuration, f64[3] (default: the plan's final one).
+        length: control instants each loop is run for (``batch_rollouts``), at least the
+            schedule's; plans of different lengths run with one ``length`` share one compiled
+            program. The result is that of the plan's own length, to round-off.
 
     Returns:
         A ``RobustnessResult``.
 
     Raises:
-        GoalError: unknown controller or task; ``control.RateError``: bad rate;
-        ``MismatchError``: bad setting; ValueError: ``samples < 1``.
+        GoalError: unknown controller or task, or ``length`` below the schedule's control
+        instants; ``control.RateError``: bad rate; ``MismatchError``: bad setting;
+        ValueError: ``samples < 1``.
     """
     if not (isinstance(samples, (int, np.integer)) and samples >= 1):
         raise GoalError(f"samples = {samples!r} must be an integer >= 1")
@@ -370,7 +430,9 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
     keys = jax.random.split(key_n, samples)
     config = SampledConfig(rate_hz=setting.rate_hz, plant_dt=setting.plant_dt, estimator=setting.estimator,
                            amplifier_tau=setting.amplifier_tau, noise_std=tuple(setting.noise_std))
-    q, qd, u, w = batch_rollouts(plants, keys, ctrl, config, sched, goal.kind == "rest")
+    if length is not None and not (isinstance(length, (int, np.integer)) and length >= sched.t.shape[0]):
+        raise GoalError(f"length = {length!r} must be an integer >= the schedule's {sched.t.shape[0]} control instants")
+    q, qd, u, w = batch_rollouts(plants, keys, ctrl, config, sched, goal.kind == "rest", length=length)
     t = np.asarray(sched.t)
     ok, errors, sat, u_in = judge(goal, t, q, qd, u, w, float(nominal.u_max), hold)
     return RobustnessResult(float(ok.mean()), ok, errors, sat, u_in, t, np.asarray(q[:, :, 2]),

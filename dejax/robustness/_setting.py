@@ -14,6 +14,7 @@ The default setting (``DEFAULT_SETTING``), used wherever none is given:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -143,18 +144,26 @@ def sample_plants(nominal: Params, setting: RobustnessSetting, key: Array, n: in
     Returns:
         ``Params`` whose leaves are f64[n] (the unperturbed fields repeated).
     """
+    return _sample_plants(nominal, key, tuple(map(tuple, setting.mismatch)), tuple(setting.damping), tuple(setting.damping_fields),
+                          int(n))
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
+def _sample_plants(nominal: Params, key: Array, mismatch: tuple, damping: tuple, damping_fields: tuple,
+                   n: int) -> Params:
+    """``sample_plants`` as one program per setting and count."""
     keys = jax.random.split(key, 2)
-    fields = [k for k, _ in setting.mismatch]
-    levels = jnp.array([v for _, v in setting.mismatch]) if fields else jnp.zeros(0)
+    fields = [k for k, _ in mismatch]
+    levels = jnp.array([v for _, v in mismatch]) if fields else jnp.zeros(0)
     u = jax.random.uniform(keys[0], (n, len(fields)), minval=-1.0, maxval=1.0)
     rel = 1.0 + levels * u
-    lo, hi = setting.damping
-    du = jax.random.uniform(keys[1], (n, len(setting.damping_fields)))
+    lo, hi = damping
+    du = jax.random.uniform(keys[1], (n, len(damping_fields)))
     damp = jnp.exp(jnp.log(lo) + du * (jnp.log(hi) - jnp.log(lo)))
-    values = {f.name: jnp.full((n,), float(getattr(nominal, f.name))) for f in dataclasses.fields(Params)}
+    values = {f.name: jnp.full((n,), getattr(nominal, f.name), float) for f in dataclasses.fields(Params)}
     for j, name in enumerate(fields):
         values[name] = values[name] * rel[:, j]
-    for j, name in enumerate(setting.damping_fields):
+    for j, name in enumerate(damping_fields):
         values[name] = values[name] * damp[:, j]
     return Params(**values)
 
