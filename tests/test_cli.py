@@ -150,6 +150,23 @@ def test_plan_end_to_end(tmp_path, small_workspace):
     assert out.with_suffix(".png").stat().st_size > 10_000
 
 
+def test_a_plan_that_needed_no_step_has_no_loss_figure(tmp_path, small_workspace):
+    # The one-side band plan is inside U and tracked as planned: no gradient step, so no loss figure
+    # (its history is the one evaluation), and an earlier run's figure of that name is removed. A
+    # crossing that took steps writes one (test_plan_across_the_straight_pose_goes_to_input_space_end_to_end).
+    out = tmp_path / "side.h5"
+    stale = tmp_path / "side_loss.png"
+    stale.write_bytes(b"an earlier run's figure")
+    r = run("plan", "--workspace", str(small_workspace), "--out", str(out), "--quintic", "-24.27", "-15",
+            "--duration", "0.5")
+    assert r.returncode == 0, r.stderr
+    assert f"wrote {out} and {out.with_suffix('.png')} (no gradient steps were needed: no loss figure)" in r.stdout
+    assert out.with_suffix(".png").stat().st_size > 10_000 and not stale.exists()
+    import h5py
+    with h5py.File(out, "r") as f:
+        assert f["refine_history/loss"].shape == (1,)
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--quintic", "-24", "-15", "--duration", "0"], "must be > 0"),
     (["--quintic", "-24", "40", "--duration", "1"], "outside the workspace's range"),

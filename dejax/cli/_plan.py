@@ -106,8 +106,12 @@ def cmd_plan(args) -> int:
         r.save(out, controller=schedule)
     title = f"{task.label} ({r.planner}, {args.method}): success {r.success}"
     plots.plot_trajectory(r.details, p, fig, title=title)
-    if r.history is not None:
+    wrote = f"{args.out} and {fig}"
+    if r.stepped:
         plots.plot_refine_history(r.history, loss_fig, title=f"gradient refinement: {task.label}")
+        wrote = f"{args.out}, {fig} and {loss_fig}"
+    elif loss_fig is not None and loss_fig.is_file():  # an earlier run's, not this plan's
+        loss_fig.unlink()
     if not args.quiet:
         if args.parametrization == "auto" and args.method == "gradient":
             print(f"planner (auto): {r.planner}{_auto_reason(r)}")
@@ -116,7 +120,8 @@ def cmd_plan(args) -> int:
         print(f"goal: {r.goal}")
         if schedule is not None:
             print(f"controller: TVLQR gain schedule at {schedule.rate_hz:g} Hz, {len(schedule.t)} steps, in /controller")
-        print(f"wrote {args.out} and {fig}")
+        print(f"wrote {wrote}" + ("" if r.history is None or r.stepped else
+                                  " (no gradient steps were needed: no loss figure)"))
     return 0
 
 

@@ -183,6 +183,13 @@ class PlanResult(NamedTuple):
         """The refinement's loss history (``{"loss": …, "violation": …}``), or None."""
         return self.details.history
 
+    @property
+    def stepped(self) -> bool:
+        """The gradient planner took steps: its history holds more than the first evaluation (a plan
+        accepted as it was planned, or a library entry that needed no step, has no history to show)."""
+        h = self.history
+        return h is not None and len(h.get("loss", ())) > 1
+
     def task_record(self) -> dict:
         """The task as a trajectory file stores it (its ``task`` attribute; angles in degrees)."""
         t = self.task
