@@ -84,9 +84,14 @@ def _robustness_table(p: Params, results: list, samples: int, quiet: bool, out: 
 def _planned(p: Params, ws, quiet: bool):
     """``(label, parametrization, stem, PlanResult)`` of every planning case, in ``CASES`` order.
 
-    The cases are independent, so on the CPU they are planned ``lanes.workers()`` at a time (one
-    core each: a retry attempt or a Levenberg–Marquardt step is a sequential scan), while the
-    caller writes and plots the finished ones in order. Each plan is the one it would be alone.
+    The cases are independent, so on the CPU ``lanes.workers()`` of them are planned at a time
+    (each is mostly sequential scans: a retry attempt or a Levenberg–Marquardt step), while the
+    caller writes and plots the finished ones in order. Each plan is the one it would be alone,
+    but the wall times the results record include the time shared with the other cases.
+
+    When the caller stops (an error, Ctrl-C), the queued cases are cancelled; the running ones
+    cannot be interrupted and finish on their threads (``lanes.shutdown`` waits for them, as
+    ``dejax.cli.run`` does, saying so on stderr).
     """
     from ._optimise import lanes
 
@@ -99,9 +104,9 @@ def _planned(p: Params, ws, quiet: bool):
                  max_iter=None if par == "input" else REPRODUCE_MAX_ITER, quiet=True)
         return label, par, stem, r
 
-    bar = Progress(len(jobs), "Algorithm 2", " plans", quiet=quiet)
     n = lanes.workers()
     futures = [lanes.pool(n, "cases").submit(one, job) for job in jobs] if n > 1 else None
+    bar = Progress(len(jobs), "Algorithm 2", " plans", quiet=quiet)
     try:
         for k, job in enumerate(jobs):
             yield futures[k].result() if futures else one(job)

@@ -224,8 +224,10 @@ def test_shutdown_waits_for_running_calls_and_cancels_queued_ones():
 
     running, queued = pool.submit(slow), pool.submit(slow)
     started.wait(5.0)
+    assert _lanes.running() == 1  # what dejax.cli.run reports it waits for
     _lanes.shutdown()
     assert running.done() and done == [1]  # waited for the running call
     assert queued.cancelled()  # and dropped the queued one
     assert _lanes.pool(1) is not pool  # a later call gets a new pool
     _lanes.shutdown()
+    assert _lanes.running() == 0

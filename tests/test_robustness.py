@@ -6,6 +6,7 @@ import json
 import math
 
 import h5py
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from test_sampled import P, make_plan
@@ -13,6 +14,7 @@ from test_sampled import P, make_plan
 from dejax import robustness as rb
 from dejax.cli import main
 from dejax.io import _robustness as rio
+from dejax.simulate._sampled import SampledConfig
 
 TASK = {"profile": "quintic", "a": -24.68, "b": -23.0, "center_deg": 0.0, "duration_s": 0.15}
 SMALL = rb.DEFAULT_SETTING.replace(hold_s=0.05)
@@ -88,6 +90,66 @@ def test_runs_of_different_plans_and_starts_share_one_program():
         rb.robustness(P, plan, task, samples=2, setting=SMALL, controller="tvlqr", length=n)
     (program,) = mc._EXECUTE._items.values()
     assert len(program._calls) == 1  # one signature: one program
+
+
+def _loops(samples=4):
+    """The default setting's sampled TVLQR and PFL loops of the test plan: (plan, schedule, controllers,
+    config, plants, keys)."""
+    import jax
+
+    plan = make_plan()
+    sched = rb.design_for_task(P, plan, TASK, setting=SMALL)
+    ctrls = {c: rb.make_controller(c, P, plan, SMALL, SMALL.hold_s, schedule=sched)[0] for c in ("tvlqr", "pfl")}
+    cfg = SampledConfig(rate_hz=SMALL.rate_hz, plant_dt=SMALL.plant_dt, estimator=SMALL.estimator,
+                           amplifier_tau=SMALL.amplifier_tau, noise_std=tuple(SMALL.noise_std))
+    plants = rb.sample_plants(P, SMALL, jax.random.PRNGKey(1), samples)
+    return plan, sched, ctrls, cfg, plants, jax.random.split(jax.random.PRNGKey(2), samples)
+
+
+def test_the_samples_shared_out_over_workers_are_the_one_call_loops(monkeypatch):
+    # Eight samples on two workers (two calls of four, on two threads) against one call of eight: the
+    # same loops, to round-off (XLA vectorises a batch of four and one of eight differently).
+    from dejax._optimise import lanes
+    from dejax.robustness import _montecarlo as mc
+
+    _, sched, ctrls, cfg, plants, keys = _loops(8)
+    one = rb.batch_rollouts(plants, keys, ctrls["tvlqr"], cfg, sched, True)
+    monkeypatch.setattr(mc, "SPLIT_SAMPLES", 1)
+    monkeypatch.setattr(lanes, "workers", lambda: 2)
+    split = rb.batch_rollouts(plants, keys, ctrls["tvlqr"], cfg, sched, True)
+    for a, b in zip(one, split):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-11 * max(1.0, np.abs(a).max()))
+
+
+def test_rollouts_under_an_outer_jit_with_traced_settings_and_length():
+    # Traced plants, noise level and rest flag, with and without a length: one traced call, the
+    # concrete call's result.
+    import dataclasses
+
+    import jax
+
+    _, sched, ctrls, cfg, plants, keys = _loops(2)
+    n = sched.t.shape[0]
+    for c in ("tvlqr", "pfl"):
+        want = rb.batch_rollouts(plants, keys, ctrls[c], cfg, sched, True)
+        for length in (None, n + 7):
+            got = jax.jit(lambda pl, std, rest, _c=ctrls[c], _l=length: rb.batch_rollouts(
+                pl, keys, _c, dataclasses.replace(cfg, noise_std=std), sched, rest, length=_l))(
+                plants, jnp.asarray(cfg.noise_std), jnp.asarray(True))
+            for a, b in zip(want, got):
+                np.testing.assert_allclose(np.asarray(b), a, rtol=0, atol=1e-12 * max(1.0, np.abs(a).max()))
+
+
+def test_a_length_needs_a_controller_of_the_schedules_instants():
+    import dataclasses
+
+    plan, sched, ctrls, cfg, plants, keys = _loops(2)
+    n = sched.t.shape[0]
+    short = dataclasses.replace(ctrls["pfl"], ref=type(ctrls["pfl"].ref)(*(a[:-1] for a in ctrls["pfl"].ref)))
+    with pytest.raises(ValueError, match=f"the controller has {n - 1} control instants, the schedule {n}"):
+        rb.batch_rollouts(plants, keys, short, cfg, sched, True, length=n + 1)
+    with pytest.raises(TypeError, match="cannot be run for a length"):
+        rb.batch_rollouts(plants, keys, object(), cfg, sched, True, length=n + 1)
 
 
 def test_mismatch_specs():

@@ -52,6 +52,17 @@ def test_the_schedule_is_linearised_in_blocks_of_one_program():
     assert len(lin._calls) == 1
 
 
+def test_the_design_with_traced_parameters_is_one_traced_call():
+    # Under an outer jit (the parameters traced) the linearisation is traced whole, not in blocks:
+    # the same gains as the concrete design.
+    plan = make_plan()
+    want = tv.design_tvlqr(P, plan, rate_hz=1000.0)
+    got = jax.jit(lambda p: tv.design_tvlqr(p, plan, rate_hz=1000.0))(P)
+    for name in ("K", "A", "B", "L"):
+        a = np.asarray(getattr(want, name))
+        np.testing.assert_allclose(np.asarray(getattr(got, name)), a, rtol=1e-9, atol=1e-12 * np.abs(a).max())
+
+
 def _equilibrium_system():
     q = make_plan().q[0]
     x = jnp.concatenate([q, jnp.zeros(3)])

@@ -73,7 +73,8 @@ def _environment() -> str:
 
     c = jax.config
     return (f"jax {jax.__version__} jaxlib {jaxlib.__version__} backend {jax.default_backend()} "
-            f"x64 {c.jax_enable_x64} matmul {c.jax_default_matmul_precision}")
+            f"x64 {c.jax_enable_x64} matmul {c.jax_default_matmul_precision} "
+            f"prng {c.jax_default_prng_impl} partitionable {c.jax_threefry_partitionable}")
 
 
 def folder() -> str | None:

@@ -56,7 +56,28 @@ def workers() -> int:
     return max(1, min(cores, MAX_WORKERS))
 
 
-_POOLS: dict[tuple[str, int], concurrent.futures.ThreadPoolExecutor] = {}
+class _Pool(concurrent.futures.ThreadPoolExecutor):
+    """A thread pool that counts the calls its workers are running (``running``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.running = 0
+        self._count = threading.Lock()
+
+    def submit(self, fn, /, *args, **kwargs):
+        def counted(*a, **k):
+            with self._count:
+                self.running += 1
+            try:
+                return fn(*a, **k)
+            finally:
+                with self._count:
+                    self.running -= 1
+
+        return super().submit(counted, *args, **kwargs)
+
+
+_POOLS: dict[tuple[str, int], _Pool] = {}
 _POOLS_LOCK = threading.Lock()
 
 
@@ -69,9 +90,14 @@ def pool(n: int, purpose: str = "lanes") -> concurrent.futures.ThreadPoolExecuto
     with _POOLS_LOCK:
         made = _POOLS.get((purpose, n))
         if made is None:
-            made = _POOLS[(purpose, n)] = concurrent.futures.ThreadPoolExecutor(
-                n, thread_name_prefix=f"dejax-{purpose}")
+            made = _POOLS[(purpose, n)] = _Pool(n, thread_name_prefix=f"dejax-{purpose}")
         return made
+
+
+def running() -> int:
+    """Calls the worker pools are running now (a call cannot be interrupted: ``shutdown`` waits for it)."""
+    with _POOLS_LOCK:
+        return sum(pool.running for pool in _POOLS.values())
 
 
 def shutdown() -> None:

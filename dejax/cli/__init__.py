@@ -94,6 +94,13 @@ def run() -> None:
     rc = main()
     from .._optimise import lanes
 
+    busy = lanes.running()
+    if busy:  # after Ctrl-C or an error: calls on worker threads cannot be interrupted
+        try:
+            print(f"dejax: waiting for {busy} running calculation{'s' if busy > 1 else ''} to finish",
+                  file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass
     lanes.shutdown()
     atexit._run_exitfuncs()
     try:

@@ -347,9 +347,9 @@ plan length."""
 
 
 def _linearize_in_blocks(linearize, p, x_ref, u_ff):
-    """``linearize(p, x_ref, u_ff)`` (a map over the samples) in blocks of ``LINEARIZE_BLOCK``; traced
-    inputs in one call."""
-    if isinstance(x_ref, jax.core.Tracer) or isinstance(u_ff, jax.core.Tracer):
+    """``linearize(p, x_ref, u_ff)`` (a map over the samples) in blocks of ``LINEARIZE_BLOCK``; under an
+    outer transformation (any input traced, the parameters included) in one call."""
+    if any(isinstance(a, jax.core.Tracer) for a in jax.tree.leaves((p, x_ref, u_ff))):
         return linearize(p, x_ref, u_ff)
     x, u = np.asarray(x_ref, float), np.asarray(u_ff, float)
     n, b = x.shape[0], LINEARIZE_BLOCK

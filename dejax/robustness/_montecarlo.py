@@ -35,6 +35,7 @@ from ..control._tvlqr import GainSchedule, PlanSamples, Tolerances, design_tvlqr
 from ..model import Array, Params
 from ..simulate._sampled import (
     SampledConfig,
+    SampledPFL,
     SampledTVLQR,
     sampled_closed_loop,
     sampled_pfl,
@@ -200,19 +201,49 @@ _EXECUTE = Programs(maxsize=8)
 (the noise level and the rest flag are arguments)."""
 
 
-def _held(tree, n: int, length: int):
-    """``tree`` with every leaf whose leading axis has ``n`` entries extended to ``length`` by repeating
-    its last entry (a schedule or a controller reference held at its final sample); NumPy on the host
-    for concrete leaves."""
-    def extend(a):
-        if getattr(a, "ndim", 0) >= 1 and a.shape[0] == n:
-            if isinstance(a, jax.core.Tracer):
-                return jnp.concatenate([a, jnp.repeat(a[-1:], length - n, axis=0)])
-            a = np.asarray(a)
-            return np.concatenate([a, np.repeat(a[-1:], length - n, axis=0)])
-        return a
+_SCHEDULE_SAMPLES = ("t", "x_ref", "u_ff", "K", "Ki", "l_ref", "x_pred", "A", "B", "L", "Ld")
+"""The ``GainSchedule`` fields with one entry per control instant (``u_max`` and the rate have none)."""
 
-    return jax.tree.map(extend, tree) if length > n else tree
+
+def _held_array(a, n: int, length: int, traced: bool):
+    """``a`` (leading axis n) extended to ``length`` by repeating its last entry; NumPy on the host
+    unless the call is traced."""
+    xp = jnp if traced else np
+    a = jnp.asarray(a) if traced else np.asarray(a)
+    return xp.concatenate([a, xp.repeat(a[-1:], length - n, axis=0)])
+
+
+def _held_schedule(s: GainSchedule, n: int, length: int, traced: bool) -> GainSchedule:
+    """A schedule of n instants held at its last sample up to ``length`` instants."""
+    return dataclasses.replace(s, **{f: _held_array(getattr(s, f), n, length, traced) for f in _SCHEDULE_SAMPLES})
+
+
+def _held_controller(c, n: int, length: int, traced: bool):
+    """A ``SampledPFL`` (its reference) or ``SampledTVLQR`` (its schedule) held up to ``length`` instants."""
+    if isinstance(c, SampledPFL):
+        return dataclasses.replace(c, ref=type(c.ref)(*(_held_array(a, n, length, traced) for a in c.ref)))
+    if isinstance(c, SampledTVLQR):
+        return dataclasses.replace(c, schedule=_held_schedule(c.schedule, n, length, traced))
+    return _instants(c)  # raises: not a sampled controller
+
+
+def _instants(c) -> int:
+    """A sampled controller's control instants."""
+    if isinstance(c, SampledPFL):
+        return int(c.ref.za.shape[0])
+    if isinstance(c, SampledTVLQR):
+        return int(c.schedule.t.shape[0])
+    raise TypeError(f"controller {type(c).__name__} cannot be run for a length: a SampledPFL or SampledTVLQR can")
+
+
+def _prefix_stable_noise(keys) -> bool:
+    """The noise ``normal(key, (n, 3))`` of these keys has the same first rows for every n: JAX's
+    threefry keys with ``jax_threefry_partitionable`` on (its default), raw or typed."""
+    if jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        impl = str(jax.random.key_impl(keys))
+    else:
+        impl = str(jax.config.jax_default_prng_impl)
+    return "threefry" in impl and bool(jax.config.jax_threefry_partitionable)
 
 
 SPLIT_SAMPLES = 16
@@ -225,7 +256,9 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
     """The sampled closed loops of a batch of plants and noise keys, in jitted, vmapped calls.
 
     On the CPU a batch of at least ``SPLIT_SAMPLES`` per worker is shared out over the workers'
-    cores (``lanes.map_chunks``); each sample's loop is the same whatever batch it runs in.
+    cores (``lanes.map_chunks``); each sample's loop is the same, to round-off, whatever batch it
+    runs in. Under
+    an outer ``jax.jit`` (any argument traced) it is one call traced into the caller's program.
 
     Args:
         plants: ``Params`` with leaves f64[S]; keys: S ``jax.random`` keys, shape (S, 2) or typed.
@@ -236,8 +269,9 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
         rest: start at each plant's equilibrium (rest-to-rest) instead of ``x_ref[0]`` (bool; an
             argument of the program, not a constant).
         length: run this many control instants (≥ N) and return the first N: the schedule and
-            the controller are held at their last sample past N. The loop is causal, and the noise
-            of instant k does not depend on the length, so the result is the one of N instants to
+            the controller's reference are held at their last sample past N. The loop is causal
+            and, with JAX's default threefry keys (``jax_threefry_partitionable`` on), the noise of
+            instant k does not depend on the length, so the result is the one of N instants to
             round-off; calls of different N but one ``length`` share one compiled program.
 
     Returns:
@@ -245,12 +279,20 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
         arrays, unless traced).
 
     Raises:
-        ValueError: ``length`` below N.
+        ValueError: ``length`` below N; a controller of another number of instants than the
+            schedule; ``length`` above N with keys whose noise depends on the length.
     """
     n = int(schedule.t.shape[0])
     length = n if length is None else int(length)
     if length < n:
         raise ValueError(f"length = {length} is below the schedule's {n} control instants")
+    if length > n:
+        if _instants(controller) != n:
+            raise ValueError(f"the controller has {_instants(controller)} control instants, the schedule {n}")
+        if not _prefix_stable_noise(keys):
+            raise ValueError("length > the schedule's instants needs JAX's threefry keys with "
+                             "jax_threefry_partitionable on (the default): with these keys the noise of "
+                             "each instant depends on the length")
     config = dataclasses.replace(config, noise_std=jnp.asarray(config.noise_std, float))  # an argument, not a constant
     static = dataclasses.replace(config, noise_std=None)  # the config's static settings
 
@@ -258,14 +300,18 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
         return exported(_execute, name="robustness.execute", static=static)
 
     run = _EXECUTE.get(static, build)
-    ctrl, sched = _held(controller, n, length), _held(schedule, n, length)
+    leaves = jax.tree.leaves((plants, keys, controller, schedule, config, rest))
+    traced = any(isinstance(a, jax.core.Tracer) for a in leaves)
+    if length > n:
+        controller = _held_controller(controller, n, length, traced)
+        held = _held_schedule(schedule, n, length, traced)
+    else:
+        held = schedule
     x0, rest = schedule.x_ref[0], jnp.asarray(rest, bool)
 
     def call(_, pl, ks):
-        return run(pl, ks, ctrl, config, sched, x0, rest)
+        return run(pl, ks, controller, config, held, x0, rest)
 
-    leaves = jax.tree.leaves((plants, keys, controller, schedule))
-    traced = any(isinstance(a, jax.core.Tracer) for a in leaves)
     S, w = int(keys.shape[0]), lanes.workers()
     plain_keys = not jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
     if not traced and plain_keys and w > 1 and S >= SPLIT_SAMPLES * w:
