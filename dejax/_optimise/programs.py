@@ -11,7 +11,7 @@ class Programs:
     """Built programs keyed by their static settings; the least recently used is dropped past ``maxsize``.
 
     A jitted function keeps its compiled executables alive, so an unbounded cache grows with every
-    new parameter set, configuration or step count a long session plans with. Dropping one only
+    new parameter set, configuration or step count a long-running process plans with. Dropping one only
     costs a rebuild (and a compile, unless the persistent cache holds it).
 
     Safe to share between threads (``dejax reproduce`` plans its cases on several): ``get`` holds a
