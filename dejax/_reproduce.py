@@ -168,11 +168,8 @@ def reproduce(out_dir: str | os.PathLike = "out", *, quiet: bool = True,
     for label, par, stem, r in _planned(p, ws, quiet):
         r.save(out / f"{stem}_{par}.h5")
         plots.plot_trajectory(r.details, p, out / f"{stem}_{par}.png", title=f"{label} ({par} parametrization)")
-        loss_fig = out / f"{stem}_{par}_loss.png"
-        if r.stepped:
-            plots.plot_refine_history(r.history, loss_fig, title=f"{label}: input space, Adam then Levenberg-Marquardt")
-        elif loss_fig.is_file():  # an earlier run's: this plan needed no step
-            loss_fig.unlink()
+        plots.plot_plan_loss(r, out / f"{stem}_{par}_loss.png",
+                             title=f"{label}: input space, Adam then Levenberg-Marquardt")
         rows.append(summary_row(f"{label} [{par}]", r))
         results.append((label, par, r))
     lines += [f"Algorithm 2 (qx from the zero dynamics, random hump retry with max_iter={REPRODUCE_MAX_ITER}), "

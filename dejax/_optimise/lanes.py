@@ -97,7 +97,7 @@ def pool(n: int, purpose: str = "lanes") -> concurrent.futures.ThreadPoolExecuto
 def running() -> int:
     """Calls the worker pools are running now (a call cannot be interrupted: ``shutdown`` waits for it)."""
     with _POOLS_LOCK:
-        return sum(pool.running for pool in _POOLS.values())
+        return sum(executor.running for executor in _POOLS.values())
 
 
 def shutdown() -> None:
@@ -110,8 +110,8 @@ def shutdown() -> None:
     with _POOLS_LOCK:
         pools = list(_POOLS.values())
         _POOLS.clear()
-    for pool in pools:
-        pool.shutdown(wait=True, cancel_futures=True)
+    for executor in pools:
+        executor.shutdown(wait=True, cancel_futures=True)
 
 
 def bucket(k: int, b: int) -> int:

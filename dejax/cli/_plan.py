@@ -106,12 +106,10 @@ def cmd_plan(args) -> int:
         r.save(out, controller=schedule)
     title = f"{task.label} ({r.planner}, {args.method}): success {r.success}"
     plots.plot_trajectory(r.details, p, fig, title=title)
-    wrote = f"{args.out} and {fig}"
-    if r.stepped:
-        plots.plot_refine_history(r.history, loss_fig, title=f"gradient refinement: {task.label}")
+    if plots.plot_plan_loss(r, loss_fig, title=f"gradient refinement: {task.label}") is not None:
         wrote = f"{args.out}, {fig} and {loss_fig}"
-    elif loss_fig is not None and loss_fig.is_file():  # an earlier run's, not this plan's
-        loss_fig.unlink()
+    else:
+        wrote = f"{args.out} and {fig}"
     if not args.quiet:
         if args.parametrization == "auto" and args.method == "gradient":
             print(f"planner (auto): {r.planner}{_auto_reason(r)}")

@@ -201,6 +201,18 @@ def plot_refine_history(history: dict, path, title: str | None = None) -> pathli
     return _save(fig, path)
 
 
+def plot_plan_loss(result, path, title: str | None = None) -> pathlib.Path | None:
+    """``plot_refine_history`` of a ``dejax.PlanResult`` that took gradient steps (``result.stepped``),
+    saved to ``path``; None for one that took none (it has no history to show), and then a figure an
+    earlier run left at ``path`` is removed, so that none is taken for this plan's."""
+    if result.stepped:
+        return plot_refine_history(result.history, path, title=title)
+    stale = figure_path(path)
+    if stale.is_file():
+        stale.unlink()
+    return None
+
+
 def plot_plan(result, path, title: str | None = None) -> pathlib.Path:
     """``plot_trajectory`` of a ``dejax.PlanResult`` (planned and closed-loop q(t), u(t)), saved to ``path``."""
     return plot_trajectory(result.details, result.params, path,

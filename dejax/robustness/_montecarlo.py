@@ -209,7 +209,7 @@ def _held_array(a, n: int, length: int, traced: bool):
     """``a`` (leading axis n) extended to ``length`` by repeating its last entry; NumPy on the host
     unless the call is traced."""
     xp = jnp if traced else np
-    a = jnp.asarray(a) if traced else np.asarray(a)
+    a = xp.asarray(a)
     return xp.concatenate([a, xp.repeat(a[-1:], length - n, axis=0)])
 
 
@@ -222,18 +222,7 @@ def _held_controller(c, n: int, length: int, traced: bool):
     """A ``SampledPFL`` (its reference) or ``SampledTVLQR`` (its schedule) held up to ``length`` instants."""
     if isinstance(c, SampledPFL):
         return dataclasses.replace(c, ref=type(c.ref)(*(_held_array(a, n, length, traced) for a in c.ref)))
-    if isinstance(c, SampledTVLQR):
-        return dataclasses.replace(c, schedule=_held_schedule(c.schedule, n, length, traced))
-    return _instants(c)  # raises: not a sampled controller
-
-
-def _instants(c) -> int:
-    """A sampled controller's control instants."""
-    if isinstance(c, SampledPFL):
-        return int(c.ref.za.shape[0])
-    if isinstance(c, SampledTVLQR):
-        return int(c.schedule.t.shape[0])
-    raise TypeError(f"controller {type(c).__name__} cannot be run for a length: a SampledPFL or SampledTVLQR can")
+    return dataclasses.replace(c, schedule=_held_schedule(c.schedule, n, length, traced))
 
 
 def _prefix_stable_noise(keys) -> bool:
@@ -279,16 +268,20 @@ def batch_rollouts(plants: Params, keys: Array, controller, config: SampledConfi
         arrays, unless traced).
 
     Raises:
-        ValueError: ``length`` below N; a controller of another number of instants than the
-            schedule; ``length`` above N with keys whose noise depends on the length.
+        GoalError: ``length`` not an integer or below N. ValueError: a controller of another
+            number of instants than the schedule, or ``length`` above N with keys whose noise
+            depends on the length. TypeError: ``length`` above N with another kind of controller.
     """
     n = int(schedule.t.shape[0])
+    if length is not None and not (isinstance(length, (int, np.integer)) and length >= n):
+        raise GoalError(f"length = {length!r} must be an integer >= the schedule's {n} control instants")
     length = n if length is None else int(length)
-    if length < n:
-        raise ValueError(f"length = {length} is below the schedule's {n} control instants")
     if length > n:
-        if _instants(controller) != n:
-            raise ValueError(f"the controller has {_instants(controller)} control instants, the schedule {n}")
+        if not isinstance(controller, (SampledPFL, SampledTVLQR)):
+            raise TypeError(f"controller {type(controller).__name__} cannot be run for a length: "
+                            "a SampledPFL or SampledTVLQR can")
+        if controller.instants != n:
+            raise ValueError(f"the controller has {controller.instants} control instants, the schedule {n}")
         if not _prefix_stable_noise(keys):
             raise ValueError("length > the schedule's instants needs JAX's threefry keys with "
                              "jax_threefry_partitionable on (the default): with these keys the noise of "
@@ -422,9 +415,9 @@ def make_controller(kind: str, nominal: Params, plan: PlanSamples, setting: Robu
     if kind == "tvlqr":
         return SampledTVLQR(nominal, sched), sched
     ctrl = sampled_pfl(nominal, plan, rate_hz=setting.rate_hz, gains=control.Gains(), hold_s=hold_s)
-    if ctrl.ref.za.shape[0] != sched.t.shape[0]:
+    if ctrl.instants != sched.t.shape[0]:
         raise GoalError(f"the schedule has {sched.t.shape[0]} control samples, the plan (with its hold) "
-                        f"{ctrl.ref.za.shape[0]}: it was made for another plan or hold")
+                        f"{ctrl.instants}: it was made for another plan or hold")
     return ctrl, sched
 
 
@@ -476,8 +469,6 @@ def robustness(nominal: Params, plan: PlanSamples, task: dict, *, samples: int =
     keys = jax.random.split(key_n, samples)
     config = SampledConfig(rate_hz=setting.rate_hz, plant_dt=setting.plant_dt, estimator=setting.estimator,
                            amplifier_tau=setting.amplifier_tau, noise_std=tuple(setting.noise_std))
-    if length is not None and not (isinstance(length, (int, np.integer)) and length >= sched.t.shape[0]):
-        raise GoalError(f"length = {length!r} must be an integer >= the schedule's {sched.t.shape[0]} control instants")
     q, qd, u, w = batch_rollouts(plants, keys, ctrl, config, sched, goal.kind == "rest", length=length)
     t = np.asarray(sched.t)
     ok, errors, sat, u_in = judge(goal, t, q, qd, u, w, float(nominal.u_max), hold)

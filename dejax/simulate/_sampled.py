@@ -117,6 +117,11 @@ class SampledPFL:
     def u_max(self) -> Array:
         return self.params.u_max
 
+    @property
+    def instants(self) -> int:
+        """The control instants N its reference covers."""
+        return int(self.ref.za.shape[0])
+
 
 jax.tree_util.register_dataclass(SampledPFL, data_fields=["params", "gains", "ref"], meta_fields=[])
 
@@ -143,6 +148,11 @@ class SampledTVLQR:
     @property
     def u_max(self) -> Array:
         return self.schedule.u_max
+
+    @property
+    def instants(self) -> int:
+        """The control instants N its schedule covers."""
+        return int(self.schedule.t.shape[0])
 
 
 jax.tree_util.register_dataclass(SampledTVLQR, data_fields=["params", "schedule"], meta_fields=[])
@@ -236,7 +246,7 @@ def sampled_closed_loop(plant: Params, controller, x0: Array, *, config: Sampled
         if sched is not None and abs(sched.rate_hz - config.rate_hz) > 1e-9 * config.rate_hz:
             raise ConfigError(f"the gain schedule is for {sched.rate_hz:g} Hz, the execution for "
                               f"{config.rate_hz:g} Hz; design it at the execution's rate")
-    n = (controller.ref.za.shape[0] if isinstance(controller, SampledPFL) else controller.schedule.t.shape[0])
+    n = controller.instants
     period = 1.0 / config.rate_hz
     n_sub = substeps(config.rate_hz, config.plant_dt)
     h = period / n_sub
